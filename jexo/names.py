@@ -1,0 +1,75 @@
+"""The names and conventions every part of jexo shares, defined once.
+
+Sign convention (sagittal plane, SI units, radians):
+- ``hip``: thigh relative to the backpack/pelvis, flexion (thigh forward) positive.
+- ``knee``: shank relative to thigh, flexion positive (CORC reports knee flexion as
+  negative: convert at the device boundary with :data:`CORC_SIGN`).
+- ``trunk``: backpack IMU pitch, forward lean positive.
+- Foot positions: x forward, z up, metres.
+
+Orders below are the orders the models use; everything (loaders, models, UI, server
+messages) indexes by these tuples.
+"""
+
+from __future__ import annotations
+
+SIDES = ("l", "r")
+
+# Joint order of references, K, D and torques.
+JOINTS = ("hip_l", "hip_r", "knee_l", "knee_r")
+JOINT_VELOCITIES = tuple("d" + j for j in JOINTS)
+INTERACTION_TORQUES = ("tau_hip_l", "tau_hip_r", "tau_knee_l", "tau_knee_r")
+FOOT_LOADS = ("fsr_l", "fsr_r")
+
+# CORC sign per joint (hip, hip, knee, knee): multiply to go between jexo and CORC.
+CORC_SIGN = (1.0, 1.0, -1.0, -1.0)
+
+# --- The X2 log format (one trial = CSV + JSON sidecar of the same stem) ------------------
+LOG_REQUIRED_COLUMNS = ("time", *JOINTS, "trunk", *INTERACTION_TORQUES, *FOOT_LOADS)
+LOG_OPTIONAL_COLUMNS = (*JOINT_VELOCITIES, "heel_strike_l", "heel_strike_r")
+LOG_COLUMNS = ("time", *JOINTS, *JOINT_VELOCITIES, "trunk", *INTERACTION_TORQUES,
+               *FOOT_LOADS, "heel_strike_l", "heel_strike_r")
+
+TRIAL_CONDITIONS = ("level", "ramp_up", "ramp_down", "stairs_up", "stairs_down", "mixed")
+CONTROLLER_CONDITIONS = ("transparent", "assist")
+
+# --- FEM input: 15 channels at 100 Hz ------------------------------------------------------
+# The paper's q = (theta, dtheta, theta_bp, tau_int, alpha, x, z). We keep the 4 joint angles,
+# 4 joint velocities, the trunk pitch, the 4 interaction torques, and the left ankle's
+# position relative to the right one (x forward, z up; forward kinematics of the logged
+# angles). The foot-plate load share alpha is left out of the default input: the gait-phase
+# labels are derived from the foot plates, and FSRs are the sensor that drifts the most; the
+# channel list is a constant that a config can replace (``load_share_l`` is available).
+CHANNELS = (
+    *JOINTS,
+    *JOINT_VELOCITIES,
+    "trunk",
+    *INTERACTION_TORQUES,
+    "foot_dx",
+    "foot_dz",
+)
+OPTIONAL_CHANNELS = ("load_share_l",)
+WINDOW_LENGTH = 30  # samples, 300 ms at 100 Hz (paper Sec. II-B)
+WINDOW_STEP = 5  # samples, 50 ms (paper Sec. II-B)
+SAMPLE_RATE_HZ = 100.0  # paper Sec. II-B
+SENSOR_RATE_HZ = 333.0  # X2 / CORC rate
+
+# --- FEM output: 12 gait features, per leg (paper f = (c_gp, s_gp, h, l, c, v)) -----------
+FEATURE_KINDS = ("phase_cos", "phase_sin", "step_height", "step_length", "step_clearance",
+                 "step_velocity")
+FEATURES = tuple(f"{k}_{s}" for s in SIDES for k in FEATURE_KINDS)
+FEATURE_UNITS = {"phase_cos": "1", "phase_sin": "1", "step_height": "m", "step_length": "m",
+                 "step_clearance": "m", "step_velocity": "m/s"}
+
+# --- CPM output: 8 joint kinematics (angle and velocity per joint) ------------------------
+OUTPUTS = (*JOINTS, *JOINT_VELOCITIES)
+
+assert len(CHANNELS) == 15 and len(FEATURES) == 12 and len(OUTPUTS) == 8
+
+
+def feature_index(name: str) -> int:
+    """Index of a feature name in :data:`FEATURES`, with a clear error for a typo."""
+    try:
+        return FEATURES.index(name)
+    except ValueError:
+        raise KeyError(f"unknown feature {name!r}; known: {', '.join(FEATURES)}") from None

@@ -1,0 +1,1 @@
+"""jexo.propagate"""
