@@ -1,1 +1,16 @@
-"""jexo.sim"""
+"""jexo.sim: the X2 and its wearer in MJX, closed-loop batch rollouts of the controller, sweeps.
+
+Modules: ``anthropometry`` (segment inertials), ``x2_model`` (the MJX model per subject),
+``terrain`` (level, ramps, stairs), ``human`` (the virtual wearer and the harness),
+``rollout`` (one closed loop as a ``lax.scan``, vmapped and sharded over conditions),
+``metrics``, ``sweep`` (designs, tables, plots) and ``scenario`` (the paper's Fig. 2 protocol).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def model_path() -> Path:
+    """Path of the MJCF (``assets/x2.xml``) that plain MuJoCo loads."""
+    return Path(__file__).parent / "assets" / "x2.xml"

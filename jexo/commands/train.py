@@ -1,0 +1,53 @@
+"""``jexo train --data DIR --out RUN_DIR``: train FEM and CPM ensembles, save the artefact."""
+
+from __future__ import annotations
+
+HELP = "train the FEM and CPM ensembles on a directory of logs and save the controller"
+
+REPORT_FILE = "train_report.json"
+LOG_FILE = "train_log.jsonl"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--data", required=True, help="directory of X2 logs (CSV + JSON)")
+    parser.add_argument("--out", required=True, help="run directory for the artefact and report")
+    parser.add_argument("--config", default="cpu", choices=("paper", "cpu", "tiny"),
+                        help="training preset (default: cpu; paper = full size, for a GPU)")
+    parser.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing artefact in RUN_DIR")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args) -> int:
+    import json
+    import time
+    from pathlib import Path
+
+    from jexo.data.dataset import load_dataset
+    from jexo.errors import JexoError
+    from jexo.models.artefact import ARTEFACT_DIR, CURRENT_FILE, save_artefact
+    from jexo.train.config import preset
+    from jexo.train.fit import train_controller
+
+    out = Path(args.out)
+    if (out / ARTEFACT_DIR / CURRENT_FILE).exists() and not args.force:
+        raise JexoError(f"{out} already holds a trained controller; pass --force to replace it")
+    config = preset(args.config, **({} if args.seed is None else {"seed": args.seed}))
+    started = time.perf_counter()
+    dataset = load_dataset(args.data)
+    print(f"loaded {len(dataset)} windows of {len(dataset.subjects)} subjects from {args.data} "
+          f"in {time.perf_counter() - started:.1f} s")
+    out.mkdir(parents=True, exist_ok=True)
+    params, meta, report = train_controller(dataset, config, progress=not args.quiet,
+                                            log_path=out / LOG_FILE)
+    meta.provenance["data"] = str(Path(args.data).resolve())
+    save_artefact(out, params, meta, overwrite=args.force)
+    report["data"] = str(Path(args.data).resolve())
+    report["wall_seconds"] = round(time.perf_counter() - started, 1)
+    (out / REPORT_FILE).write_text(json.dumps(report, indent=1) + "\n")
+    print(f"trained in {report['seconds']:.0f} s (FEM {report['fem']['epochs']} epochs, "
+          f"CPM {report['cpm']['epochs']} epochs); validation subjects "
+          f"{', '.join(report['validation_subjects'])}")
+    print(f"wrote {out / ARTEFACT_DIR}, {out / REPORT_FILE}, {out / LOG_FILE}")
+    return 0

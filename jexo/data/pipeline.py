@@ -1,0 +1,124 @@
+"""One trial through the data pipeline: log -> 100 Hz channels, labels and strides.
+
+Stages (each its own module and tests): heel strikes on the raw samples
+(:mod:`~jexo.data.events`), resampling to 100 Hz (:mod:`~jexo.data.resample`), derived
+velocities and FEM channels (:mod:`~jexo.data.channels`), forward kinematics
+(:mod:`~jexo.data.kinematics`), stride features and per-sample labels
+(:mod:`~jexo.data.features`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from jexo import names
+from jexo.data.channels import compute_channels, derive_velocities
+from jexo.data.events import (
+    EventConfig,
+    gait_phase,
+    heel_strikes_from_load,
+    heel_strikes_from_marks,
+    stride_intervals,
+)
+from jexo.data.features import (
+    Landing,
+    Stride,
+    feature_matrix,
+    leg_labels,
+    leg_landings,
+    leg_strides,
+)
+from jexo.data.kinematics import relative_foot_position
+from jexo.data.log import Trial
+from jexo.data.resample import resample
+from jexo.errors import ConfigError
+
+EVENT_SOURCES = ("auto", "marks", "load")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """How a trial becomes training data (defaults: paper Sec. II-B)."""
+
+    rate_hz: float = names.SAMPLE_RATE_HZ
+    channels: tuple[str, ...] = names.CHANNELS
+    # "auto": the lab's heel_strike_* columns when present, else the foot-plate loads.
+    event_source: str = "auto"
+    events: EventConfig = field(default_factory=EventConfig)
+
+
+@dataclass(frozen=True)
+class ProcessedTrial:
+    """A trial at ``rate_hz``; rows of every array are the samples of ``time``."""
+
+    time: np.ndarray  # (T,) s
+    channels: np.ndarray  # (T, C) FEM input in config.channels order, physical units
+    features: np.ndarray  # (T, 12) FEATURES order; NaN outside a complete stride
+    kinematics: np.ndarray  # (T, 8) OUTPUTS order (rad, rad/s)
+    valid: np.ndarray  # (T,) bool: inside a complete stride of both legs
+    phase: np.ndarray  # (T, 2) gait phase [0, 100) of legs l, r; NaN outside strides
+    strides: list[Stride]  # complete strides of both legs, in time order
+    landings: list[Landing]  # every heel strike of both legs, in time order
+    heel_strikes: dict[str, np.ndarray]  # leg -> strike times [s]
+    event_source: str  # "marks" or "load"
+    meta: dict
+    name: str
+
+
+def detect_heel_strikes(trial: Trial, config: PipelineConfig = PipelineConfig()
+                        ) -> tuple[dict[str, np.ndarray], str]:
+    """Heel-strike times per leg on the raw samples, and which columns they came from."""
+    if config.event_source not in EVENT_SOURCES:
+        raise ConfigError(f"event_source {config.event_source!r}; expected one of "
+                          f"{', '.join(EVENT_SOURCES)}")
+    cols, time = trial.columns, trial.time
+    has_marks = all(f"heel_strike_{s}" in cols for s in names.SIDES)
+    source = config.event_source
+    if source == "auto":
+        source = "marks" if has_marks else "load"
+    if source == "marks":
+        if not has_marks:
+            raise ConfigError(f"{trial.name}: event_source 'marks' but the log has no "
+                              f"heel_strike_l / heel_strike_r columns")
+        strikes = {s: heel_strikes_from_marks(time, cols[f"heel_strike_{s}"], config.events)
+                   for s in names.SIDES}
+    else:
+        strikes = {s: heel_strikes_from_load(time, cols[f"fsr_{s}"], config.events)
+                   for s in names.SIDES}
+    return strikes, source
+
+
+def process_trial(trial: Trial, config: PipelineConfig = PipelineConfig()) -> ProcessedTrial:
+    """Run the pipeline on one validated trial (see the module docstring)."""
+    thigh, shank = trial.meta["thigh_length_m"], trial.meta["shank_length_m"]
+    strikes, source = detect_heel_strikes(trial, config)
+
+    # Stride paths from the raw samples: the strike times fall between them.
+    raw = trial.columns
+    raw_dx, raw_dz = relative_foot_position(raw["hip_l"], raw["knee_l"], raw["hip_r"],
+                                            raw["knee_r"], raw["trunk"], thigh, shank)
+
+    continuous = {k: v for k, v in raw.items() if k not in ("time", "heel_strike_l",
+                                                            "heel_strike_r")}
+    time, cols = resample(trial.time, continuous, config.rate_hz)
+    cols.update(derive_velocities(time, cols))
+    channels = compute_channels(cols, thigh, shank, config.channels)
+    kinematics = np.column_stack([cols[name] for name in names.OUTPUTS])
+
+    labels, phases, strides, landings = [], [], [], []
+    for side in names.SIDES:
+        intervals = stride_intervals(strikes[side], config.events)
+        leg = leg_strides(side, trial.time, raw_dx, raw_dz, intervals)
+        labels.append(leg_labels(time, intervals, leg))
+        phases.append(gait_phase(time, intervals))
+        strides.extend(leg)
+        landings.extend(leg_landings(side, trial.time, raw_dx, raw_dz, strikes[side]))
+    features = feature_matrix(*labels)
+    return ProcessedTrial(
+        time=time, channels=channels, features=features, kinematics=kinematics,
+        valid=np.all(np.isfinite(features), axis=1), phase=np.column_stack(phases),
+        strides=sorted(strides, key=lambda s: (s.start_s, s.leg)),
+        landings=sorted(landings, key=lambda s: (s.time_s, s.leg)), heel_strikes=strikes,
+        event_source=source, meta=trial.meta, name=trial.name)

@@ -1,0 +1,93 @@
+"""The Features Extractor Model head: one window -> one normalised gait feature.
+
+Paper Sec. II-C: Gaussian noise (std 0.01, training only) -> bi-LSTM -> bi-LSTM -> flatten
+-> dense -> dense(1) -> tanh. Written for ONE window (T, C) and ONE member/feature; the
+ensemble (``jexo.models.ensemble``) stacks and vmaps it.
+
+Parameters are a plain dict (leaf shapes for one head, H = hidden, D = dense, T = window):
+
+    {"lstm1": {"w_in": (2, C, 4H), "w_rec": (2, H, 4H), "b": (2, 4H)},
+     "lstm2": {"w_in": (2, 2H, 4H), "w_rec": (2, H, 4H), "b": (2, 4H)},
+     "dense": {"w": (T * 2H, D), "b": (D,)},
+     "out":   {"w": (D, 1), "b": (1,)}}
+
+See ``jexo.models.lstm`` for the LSTM layout (direction axis first, gates i, f, g, o). The
+flatten is time-major over [forward, backward] states, as Keras ``Flatten`` after
+``Bidirectional(..., merge_mode="concat")``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from jax.nn import initializers
+
+from jexo.models.lstm import bilstm, bilstm_init
+from jexo.names import CHANNELS, WINDOW_LENGTH
+
+FEMParams = dict[str, dict[str, jax.Array]]
+
+
+@dataclasses.dataclass(frozen=True)
+class FEMConfig:
+    """FEM head architecture (the paper gives neither the LSTM width nor the dense width).
+
+    hidden=32 is the reference size of the design card and of the benchmarks (the task is a
+    smooth, 300 ms sequence; 32 units per direction is plenty and keeps 72 heads cheap);
+    dense=64 halves the flattened 30 x 64 = 1920 values in a single layer, like the CPM's
+    decreasing widths.
+    """
+
+    hidden: int = 32  # LSTM units per direction
+    dense: int = 64  # width of the dense layer after the flatten
+    noise_std: float = 0.01  # Gaussian input noise, training only (paper Sec. II-C)
+    unroll: int = 1  # lax.scan unroll of the recurrence (speed only)
+    window_length: int = WINDOW_LENGTH  # samples per window (paper: 30 at 100 Hz)
+    channels: int = len(CHANNELS)  # input channels per sample
+
+    def __post_init__(self):
+        for name in ("hidden", "dense", "unroll", "window_length", "channels"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"FEMConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+
+DEFAULT_FEM_CONFIG = FEMConfig()
+
+def fem_init(key: jax.Array, cfg: FEMConfig) -> FEMParams:
+    """Random (Keras-default) parameters of one FEM head."""
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    glorot = initializers.glorot_uniform()
+    flat = cfg.window_length * 2 * cfg.hidden
+    return {
+        "lstm1": bilstm_init(k1, cfg.channels, cfg.hidden),
+        "lstm2": bilstm_init(k2, 2 * cfg.hidden, cfg.hidden),
+        "dense": {"w": glorot(k3, (flat, cfg.dense)), "b": jnp.zeros((cfg.dense,))},
+        "out": {"w": glorot(k4, (cfg.dense, 1)), "b": jnp.zeros((1,))},
+    }
+
+
+def fem_apply(
+    params: FEMParams,
+    window: jax.Array,
+    cfg: FEMConfig = DEFAULT_FEM_CONFIG,
+    *,
+    key: jax.Array | None = None,
+    train: bool = False,
+) -> jax.Array:
+    """One head on one normalised window (T, C) -> scalar in [-1, 1].
+
+    ``train`` is a Python bool: with ``train=False`` (inference) no noise is traced at all,
+    so the inference graph carries nothing of training. ``train=True`` needs ``key``.
+    Only ``cfg.unroll`` and ``cfg.noise_std`` are read; shapes come from ``params``.
+    """
+    if train:
+        if key is None:
+            raise ValueError("fem_apply(train=True) needs a PRNG key for the input noise")
+        window = window + cfg.noise_std * jax.random.normal(key, window.shape, window.dtype)
+    h = bilstm(params["lstm1"], window, unroll=cfg.unroll)
+    h = bilstm(params["lstm2"], h, unroll=cfg.unroll)
+    h = jax.nn.relu(h.reshape(-1) @ params["dense"]["w"] + params["dense"]["b"])
+    return jnp.tanh(h @ params["out"]["w"] + params["out"]["b"])[0]

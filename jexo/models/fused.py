@@ -1,0 +1,192 @@
+"""Fast evaluations of the stacked FEM/CPM ensembles, drop-in for ``jexo.models.ensemble``.
+
+Same params, same signatures, same numbers (float32 tolerance) as ``fem_ensemble_apply`` /
+``cpm_ensemble_apply``; only the loop order and the layout of the work change:
+
+- ``"kernel"`` (CPU): the C++ kernels of ``fused_cpu.cc`` (``jexo.models.cpu_kernels``).
+  One work item is one net run start to end with its weights in L1/L2, instead of XLA's
+  one-step-of-all-144-LSTMs order that streams 2.4 MB per recurrent step.
+- ``"xla"`` (any backend, the GPU path): all 144 layer-1 input projections as ONE GEMM
+  (every head sees the same window), the recurrence as one batched matmul per step over a
+  (nets, H, 4H) weight stack with a configurable ``unroll``, all CPM first layers as one GEMM.
+- ``"reference"``: ``jexo.models.ensemble`` itself (vmap of the single-net heads).
+- ``"auto"``: ``"kernel"`` on a CPU backend where it builds, else ``"xla"``.
+
+Batches: ``vmap`` of the single-window FEM (as ``jax.vmap(step)`` does) is routed by a
+``custom_vmap`` rule to :func:`fem_ensemble_apply_batch`, whose layout keeps the batch inside
+each matmul (recurrence = one (nets, B, H) x (nets, H, 4H) GEMM per step) instead of
+transposing inside every scan step. The CPM batches through plain einsum batching.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jexo.models import cpu_kernels, ensemble
+from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig, CPMParams
+from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig, FEMParams
+
+IMPLS = ("reference", "xla", "kernel", "auto")
+
+
+# ---- shared pieces ---------------------------------------------------------------------
+def _merge_heads(leaf: Array) -> Array:
+    """(M, F, ...) -> (M * F, ...): a free reshape of a stacked leaf."""
+    return leaf.reshape(-1, *leaf.shape[2:])
+
+
+def _cpm_layers(params: CPMParams) -> list[tuple[Array, Array]]:
+    names = [f"dense_{i}" for i in range(len(params) - 1)] + ["out"]
+    return [(_merge_heads(params[n]["w"]), _merge_heads(params[n]["b"])) for n in names]
+
+
+def _gates(z: Array, c: Array) -> tuple[Array, Array]:
+    """LSTM cell update from fused pre-activations z (..., 4H), gates (i, f, g, o)."""
+    i, f, g, o = jnp.split(z, 4, axis=-1)
+    c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+    return jax.nn.sigmoid(o) * jnp.tanh(c), c
+
+
+# ---- "xla": batched over windows B; the single window is B = 1 -------------------------
+def _bilstm_batch(proj: Array, w_rec: Array, unroll: int) -> Array:
+    """Recurrence of L = G * 2 nets over a batch: proj (G, 2, T, B, 4H) -> (G, T, B, 2H)."""
+    heads, _, steps, batch, g4 = proj.shape
+    hidden = g4 // 4
+    w = w_rec.reshape(heads * 2, hidden, g4)
+    # Time-order each direction (backward reads reversed), nets flattened: (T, L, B, 4H).
+    xs = jnp.stack([proj[:, 0], proj[:, 1, ::-1]], axis=1).reshape(heads * 2, steps, batch, g4)
+    xs = jnp.moveaxis(xs, 1, 0)
+
+    def body(carry, x):
+        h, c = carry
+        h, c = _gates(x + jnp.einsum("lbk,lkz->lbz", h, w), c)
+        return (h, c), h
+
+    zeros = jnp.zeros((heads * 2, batch, hidden), proj.dtype)
+    _, hs = jax.lax.scan(body, (zeros, zeros), xs, unroll=unroll)  # (T, L, B, H)
+    hs = hs.reshape(steps, heads, 2, batch, hidden)
+    fwd, bwd = hs[:, :, 0], hs[::-1, :, 1]
+    return jnp.moveaxis(jnp.concatenate([fwd, bwd], axis=-1), 0, 1)  # (G, T, B, 2H)
+
+
+def _fem_batch(params: FEMParams, windows: Array, unroll: int) -> Array:
+    members, features = params["out"]["b"].shape[:2]
+    p = jax.tree_util.tree_map(_merge_heads, params)
+    l1, l2 = p["lstm1"], p["lstm2"]
+    # One GEMM for all G x 2 layer-1 projections: the window is shared by every head.
+    proj1 = jnp.einsum("btc,gdcz->gdtbz", windows, l1["w_in"]) + l1["b"][:, :, None, None]
+    y1 = _bilstm_batch(proj1, l1["w_rec"], unroll)  # (G, T, B, 2H)
+    proj2 = jnp.einsum("gtbi,gdiz->gdtbz", y1, l2["w_in"]) + l2["b"][:, :, None, None]
+    y2 = _bilstm_batch(proj2, l2["w_rec"], unroll)
+    heads, steps, batch, width = y2.shape
+    flat = jnp.moveaxis(y2, 2, 1).reshape(heads, batch, steps * width)  # Keras time-major
+    hid = jax.nn.relu(jnp.einsum("gbk,gkd->gbd", flat, p["dense"]["w"]) + p["dense"]["b"][:, None])
+    out = jnp.tanh(jnp.einsum("gbd,gdo->gbo", hid, p["out"]["w"]) + p["out"]["b"][:, None])
+    return jnp.moveaxis(out[..., 0], 1, 0).reshape(batch, members, features)
+
+
+def fem_ensemble_apply_batch(params: FEMParams, windows: Array,
+                             cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
+    """All FEM heads on a batch of normalised windows (B, T, C) -> (B, members, features)."""
+    return _fem_batch(params, windows, cfg.unroll)
+
+
+def cpm_ensemble_apply_xla(params: CPMParams, features: Array,
+                           cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
+    """All CPM heads on (N, 12) -> (members, outputs, N); first layers fused into one GEMM."""
+    del cfg  # inference reads no config field
+    members, outputs = params["out"]["b"].shape[:2]
+    layers = _cpm_layers(params)
+    (w0, b0), rest = layers[0], layers[1:]
+    h = jax.nn.relu(jnp.einsum("ni,giw->gnw", features, w0) + b0[:, None])
+    for k, (w, b) in enumerate(rest):
+        h = jnp.einsum("gnk,gkw->gnw", h, w) + b[:, None]
+        h = jnp.tanh(h) if k == len(rest) - 1 else jax.nn.relu(h)
+    return h[..., 0].reshape(members, outputs, -1)
+
+
+# ---- "kernel": the C++ CPU kernels -----------------------------------------------------
+def _fem_kernel(params: FEMParams, window: Array) -> Array:
+    members, features = params["out"]["b"].shape[:2]
+    p = jax.tree_util.tree_map(_merge_heads, params)
+    y1 = cpu_kernels.bilstm(window[None], p["lstm1"]["w_in"], p["lstm1"]["w_rec"],
+                            p["lstm1"]["b"])
+    y2 = cpu_kernels.bilstm(y1, p["lstm2"]["w_in"], p["lstm2"]["w_rec"], p["lstm2"]["b"])
+    flat = y2.reshape(y2.shape[0], 1, -1)  # (G, 1, T * 2H), Keras time-major flatten
+    out = cpu_kernels.mlp(flat, [(p["dense"]["w"], p["dense"]["b"]),
+                                 (p["out"]["w"], p["out"]["b"])])
+    return out.reshape(members, features)
+
+
+def cpm_ensemble_apply_kernel(params: CPMParams, features: Array,
+                              cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
+    """All CPM heads on (N, 12) -> (members, outputs, N) by the C++ kernel (CPU only)."""
+    del cfg
+    members, outputs = params["out"]["b"].shape[:2]
+    out = cpu_kernels.mlp(features[None], _cpm_layers(params))  # (G, N, 1)
+    return out[..., 0].reshape(members, outputs, -1)
+
+
+# ---- single-window FEM with a vmap rule that switches to the batched layout ------------
+@functools.cache
+def _fem_single(kind: str, unroll: int) -> Callable[[FEMParams, Array], Array]:
+    def single(params, window):
+        if kind == "kernel":
+            return _fem_kernel(params, window)
+        return _fem_batch(params, window[None], unroll)[0]
+
+    fn = jax.custom_batching.custom_vmap(single)
+
+    @fn.def_vmap
+    def _rule(axis_size, in_batched, params, window):
+        params_batched, window_batched = in_batched
+        if any(jax.tree_util.tree_leaves(params_batched)):  # vmap over params: plain loop
+            return jax.vmap(single, in_axes=(0, 0 if window_batched else None))(
+                params, window), True
+        if not window_batched:
+            window = jnp.broadcast_to(window, (axis_size, *window.shape))
+        return _fem_batch(params, window, unroll), True
+
+    return fn
+
+
+def fem_ensemble_apply_xla(params: FEMParams, window: Array,
+                           cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
+    """All FEM heads on one normalised window (T, C) -> (members, features), XLA layout."""
+    return _fem_single("xla", cfg.unroll)(params, window)
+
+
+def fem_ensemble_apply_kernel(params: FEMParams, window: Array,
+                              cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
+    """All FEM heads on one normalised window (T, C) -> (members, features), C++ kernel."""
+    return _fem_single("kernel", cfg.unroll)(params, window)
+
+
+# ---- dispatch --------------------------------------------------------------------------
+def resolve_impl(impl: str) -> str:
+    """The concrete implementation ``impl`` means on this machine (``"auto"`` resolved)."""
+    if impl not in IMPLS:
+        raise ValueError(f"ensemble impl must be one of {IMPLS}, got {impl!r}")
+    if impl == "auto":
+        on_cpu = jax.default_backend() == "cpu"
+        return "kernel" if on_cpu and cpu_kernels.kernels_available() else "xla"
+    return impl
+
+
+def ensemble_fns(impl: str = "auto"):
+    """(fem_apply, cpm_apply) with ``jexo.models.ensemble``'s inference signatures.
+
+    ``fem_apply(params, window (T, C), cfg) -> (M, F)``;
+    ``cpm_apply(params, features (N, 12), cfg) -> (M, O, N)``.
+    """
+    impl = resolve_impl(impl)
+    if impl == "reference":
+        return ensemble.fem_ensemble_apply, ensemble.cpm_ensemble_apply
+    if impl == "kernel":
+        return fem_ensemble_apply_kernel, cpm_ensemble_apply_kernel
+    return fem_ensemble_apply_xla, cpm_ensemble_apply_xla

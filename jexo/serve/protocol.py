@@ -1,0 +1,179 @@
+"""The jexo UDP wire format: one sensor sample in, the latest Reference out.
+
+Little-endian, fixed layout, no padding; every datagram starts with a 4-byte magic and a
+uint16 version. The layouts below are the only definition in code; ``docs/protocol.md`` is
+the table for humans (and for ``examples/c_client.c``). A change of layout bumps
+:data:`VERSION`.
+
+Sensor datagram (client -> server), :data:`SENSOR_FORMAT`, 148 bytes::
+
+    magic "JXSN" | version u16 | flags u16 (reserved, 0) | seq u32 | client_time_ns u64
+    | sample_time_s f64 | 15 x f64 in SENSOR_FIELDS order
+
+Reference datagram (server -> client), :data:`REFERENCE_FORMAT`, 360 bytes::
+
+    magic "JXRF" | version u16 | status u16 | seq_answered u32 | step_index u32
+    | client_time_ns u64 (echoed) | server_time_ns u64 | step_latency_s f64
+    | theta_d 4 x f64 | dtheta_d 4 x f64 | K 4 x f64 | D 4 x f64
+    | mu_f 12 x f64 | sigma_f 12 x f64
+
+Units are jexo's (SI, radians, flexion positive; see :mod:`jexo.names`); joint order is
+:data:`jexo.names.JOINTS`, feature order :data:`jexo.names.FEATURES`.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from jexo import names
+from jexo.errors import JexoError
+
+VERSION = 1
+SENSOR_MAGIC = b"JXSN"
+REFERENCE_MAGIC = b"JXRF"
+MAX_SEQ = 2**32 - 1  # uint32 sequence numbers wrap to 0
+
+# The sensor values of one sample, in wire order (the X2 log's columns without time).
+SENSOR_FIELDS = (*names.JOINTS, *names.JOINT_VELOCITIES, "trunk", *names.INTERACTION_TORQUES,
+                 *names.FOOT_LOADS)
+
+# Every datagram begins with magic (4 bytes) and version (uint16).
+PREAMBLE_FORMAT = "<4sH"
+SENSOR_FORMAT = "<4sHHIQd15d"  # 15 = len(SENSOR_FIELDS)
+REFERENCE_FORMAT = "<4sHHIIQQd4d4d4d4d12d12d"  # theta_d, dtheta_d, K, D (4); mu_f, sigma_f (12)
+assert len(SENSOR_FIELDS) == 15 and len(names.JOINTS) == 4 and len(names.FEATURES) == 12
+
+_PREAMBLE = struct.Struct(PREAMBLE_FORMAT)
+_SENSOR = struct.Struct(SENSOR_FORMAT)
+_REFERENCE = struct.Struct(REFERENCE_FORMAT)
+SENSOR_SIZE = _SENSOR.size
+REFERENCE_SIZE = _REFERENCE.size
+
+# Reference status on the wire. 0 means the stiffness and damping come from a fresh step;
+# every other code is a safe fallback (K = D = 0, transparent) and names why.
+STATUS_CODES = {
+    "ok": 0,
+    "warming_up": 1,  # the 100 Hz window is not full yet
+    "invalid_sample": 2,  # NaN or implausible sensor values
+    "late": 3,  # the step missed its deadline
+    "stale": 4,  # no recent samples (a gap in the stream)
+    "error": 5,  # the controller raised; the server kept running
+    "other": 255,  # a fallback reason this protocol version has no code for
+}
+STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
+
+# Why a datagram was dropped (the server's counters use these names).
+DROP_REASONS = ("truncated", "malformed", "wrong_magic", "wrong_version", "out_of_order")
+
+
+class ProtocolError(JexoError, ValueError):
+    """A datagram that is not a valid message; ``reason`` is one of :data:`DROP_REASONS`."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class SensorMessage:
+    """One sensor sample: ``values`` in :data:`SENSOR_FIELDS` order (SI units)."""
+
+    seq: int
+    client_time_ns: int
+    sample_time_s: float
+    values: tuple[float, ...]
+
+    @classmethod
+    def from_columns(cls, seq: int, client_time_ns: int, sample: dict) -> SensorMessage:
+        """Build from a dict holding ``time`` and every name of :data:`SENSOR_FIELDS`."""
+        return cls(seq, client_time_ns, float(sample["time"]),
+                   tuple(float(sample[name]) for name in SENSOR_FIELDS))
+
+    def as_columns(self) -> dict[str, float]:
+        """The sample as log columns: ``time`` plus :data:`SENSOR_FIELDS`."""
+        return {"time": self.sample_time_s, **dict(zip(SENSOR_FIELDS, self.values, strict=True))}
+
+
+@dataclass(frozen=True)
+class ReferenceMessage:
+    """The latest Reference and what it answers; arrays as tuples in jexo's orders."""
+
+    status: int
+    seq_answered: int
+    step_index: int
+    client_time_ns: int
+    server_time_ns: int
+    step_latency_s: float
+    theta_d: tuple[float, ...]
+    dtheta_d: tuple[float, ...]
+    K: tuple[float, ...]
+    D: tuple[float, ...]
+    mu_f: tuple[float, ...]
+    sigma_f: tuple[float, ...]
+
+    @property
+    def status_name(self) -> str:
+        return STATUS_NAMES.get(self.status, "other")
+
+
+def pack_sensor(message: SensorMessage) -> bytes:
+    """Encode a sensor sample; raises ProtocolError for a wrong number of values."""
+    if len(message.values) != len(SENSOR_FIELDS):
+        raise ProtocolError("malformed", f"sensor message needs {len(SENSOR_FIELDS)} values "
+                            f"({', '.join(SENSOR_FIELDS)}), got {len(message.values)}")
+    return _SENSOR.pack(SENSOR_MAGIC, VERSION, 0, message.seq, message.client_time_ns,
+                        message.sample_time_s, *message.values)
+
+
+def unpack_sensor(datagram: bytes) -> SensorMessage:
+    """Decode a sensor datagram; raises ProtocolError naming the reason it is invalid."""
+    _check_preamble(datagram, SENSOR_MAGIC, SENSOR_SIZE, "sensor")
+    fields = _SENSOR.unpack(datagram)
+    return SensorMessage(fields[3], fields[4], fields[5], fields[6:])
+
+
+def pack_reference(message: ReferenceMessage) -> bytes:
+    """Encode a reference; raises ProtocolError for arrays of the wrong length."""
+    arrays = (message.theta_d, message.dtheta_d, message.K, message.D)
+    features = (message.mu_f, message.sigma_f)
+    if any(len(a) != len(names.JOINTS) for a in arrays) or any(
+            len(f) != len(names.FEATURES) for f in features):
+        raise ProtocolError("malformed", "reference needs theta_d, dtheta_d, K, D of "
+                            f"{len(names.JOINTS)} and mu_f, sigma_f of {len(names.FEATURES)}")
+    return _REFERENCE.pack(
+        REFERENCE_MAGIC, VERSION, message.status, message.seq_answered, message.step_index,
+        message.client_time_ns, message.server_time_ns, message.step_latency_s,
+        *message.theta_d, *message.dtheta_d, *message.K, *message.D,
+        *message.mu_f, *message.sigma_f)
+
+
+def unpack_reference(datagram: bytes) -> ReferenceMessage:
+    """Decode a reference datagram; raises ProtocolError naming the reason it is invalid."""
+    _check_preamble(datagram, REFERENCE_MAGIC, REFERENCE_SIZE, "reference")
+    fields = _REFERENCE.unpack(datagram)
+    j, f = len(names.JOINTS), len(names.FEATURES)
+    arrays = fields[8:]
+    return ReferenceMessage(
+        *fields[2:8],
+        theta_d=arrays[0:j], dtheta_d=arrays[j:2 * j], K=arrays[2 * j:3 * j],
+        D=arrays[3 * j:4 * j], mu_f=arrays[4 * j:4 * j + f], sigma_f=arrays[4 * j + f:])
+
+
+def _check_preamble(datagram: bytes, magic: bytes, size: int, kind: str) -> None:
+    if len(datagram) < _PREAMBLE.size:
+        raise ProtocolError("truncated", f"{kind} datagram of {len(datagram)} bytes is shorter "
+                            f"than the {_PREAMBLE.size}-byte magic + version")
+    got_magic, got_version = _PREAMBLE.unpack_from(datagram)
+    if got_magic != magic:
+        raise ProtocolError("wrong_magic", f"{kind} datagram starts with {got_magic!r}, "
+                            f"expected {magic!r}")
+    if got_version != VERSION:
+        raise ProtocolError("wrong_version", f"{kind} datagram has protocol version "
+                            f"{got_version}, this server speaks {VERSION}")
+    if len(datagram) < size:
+        raise ProtocolError("truncated", f"{kind} datagram of {len(datagram)} bytes, "
+                            f"version {VERSION} needs {size}")
+    if len(datagram) > size:
+        raise ProtocolError("malformed", f"{kind} datagram of {len(datagram)} bytes, "
+                            f"version {VERSION} needs exactly {size}")

@@ -1,0 +1,105 @@
+"""``jexo serve``: the UDP loop and the therapist's page together, with a clean shutdown.
+
+The UDP loop runs in its own thread (its step releases the GIL inside XLA); the page runs
+on uvicorn. SIGINT / SIGTERM stop both: the page's streams close, the loop finishes the
+datagram in hand, sockets close, and :meth:`JexoServer.run` returns.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import socket
+import threading
+
+import uvicorn
+
+from jexo.serve.metrics import Metrics
+from jexo.serve.session import Session
+from jexo.serve.udp import RealtimeLike, UdpServer
+from jexo.serve.web import create_app
+
+logger = logging.getLogger("jexo.serve")
+
+
+class _Uvicorn(uvicorn.Server):
+    """uvicorn without its own signal handling: :class:`JexoServer` owns the signals."""
+
+    @contextlib.contextmanager
+    def capture_signals(self):
+        yield
+
+
+class JexoServer:
+    """One exoskeleton's server: UDP references on ``port``, the page on ``ui_port``.
+
+    Ports 0 pick free ones; :attr:`udp_address` and :attr:`ui_address` say which.
+    """
+
+    def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
+                 ui_port: int = 0, session: Session | None = None):
+        self.session = session or Session()
+        self.metrics = Metrics()
+        self.udp = UdpServer(controller, self.session, self.metrics, host, port)
+        self.udp_address = self.udp.address
+        self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._ui_socket.bind((host, ui_port))
+        self.ui_address = self._ui_socket.getsockname()
+        self._closing = threading.Event()
+        app = create_app(self.session, self.metrics, udp_address=self.udp_address,
+                         closing=self._closing)
+        config = uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=2,
+                                lifespan="off")
+        self._web = _Uvicorn(config)
+        self._web_thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.ui_address[0]}:{self.ui_address[1]}/"
+
+    def announce(self) -> str:
+        host = self.udp_address[0]
+        scope = ("loopback only (this machine); pass --host 0.0.0.0 to listen on the network"
+                 if host.startswith("127.") else "all interfaces: reachable from the network"
+                 if host == "0.0.0.0" else f"interface {host}")
+        return (f"jexo serve: UDP references on {host}:{self.udp_address[1]} ({scope}); "
+                f"therapist page at {self.url}")
+
+    def start(self) -> None:
+        """Start the UDP loop and the page in background threads (tests, embedding)."""
+        self.udp.start()
+        self._web_thread = threading.Thread(target=self._serve_web, name="jexo-web",
+                                            daemon=True)
+        self._web_thread.start()
+
+    def stop(self) -> None:
+        """Stop both and close every socket; safe to call twice."""
+        self._closing.set()
+        self._web.should_exit = True
+        if self._web_thread is not None:
+            self._web_thread.join(timeout=5)
+        self.udp.stop()
+        self._ui_socket.close()
+
+    def run(self) -> int:
+        """Serve in the foreground until SIGINT or SIGTERM; returns the exit code 0."""
+        def on_signal(signum, frame):
+            logger.info("jexo serve: %s received, shutting down", signal.Signals(signum).name)
+            self._closing.set()
+            self._web.should_exit = True
+
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            self.udp.start()
+            self._serve_web()
+        finally:
+            self.stop()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        return 0
+
+    def _serve_web(self) -> None:
+        asyncio.run(self._web.serve(sockets=[self._ui_socket]))

@@ -1,0 +1,108 @@
+"""Training configuration: frozen dataclasses with the paper's defaults, and named presets.
+
+Paper Sec. II-C/D: Adam, MSE, batch 256, 100 epochs with early stopping, 6 members each on a
+random subset of users, 7 training + 2 validation users. What the paper leaves open (the
+learning rate, the patience, the subset size, the layer widths) is chosen here and says so.
+
+Presets (:func:`preset`):
+- ``paper``: the full-size models and schedule (GPU).
+- ``cpu``: small models and short epochs; trains FEM + CPM in a few minutes on 2 CPU cores
+  (used by the demo).
+- ``tiny``: seconds, for tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from jexo.errors import ConfigError
+from jexo.models.cpm import CPMConfig
+from jexo.models.fem import FEMConfig
+from jexo.train.augment import AugmentConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Optimisation of one ensemble (FEM or CPM)."""
+
+    learning_rate: float = 1e-3  # Adam; the paper names Adam, not its rate (Keras default)
+    batch_size: int = 256  # paper Sec. II-C
+    max_epochs: int = 100  # paper Sec. II-C
+    patience: int = 10  # early stopping patience [epochs]; the paper does not give it
+    min_delta: float = 0.0  # a validation improvement must exceed this
+    max_steps_per_epoch: int | None = None  # cap (small presets): an epoch = a random part
+
+    def __post_init__(self):
+        if self.learning_rate <= 0 or self.batch_size < 1 or self.max_epochs < 1:
+            raise ConfigError(f"invalid optimisation config {self}")
+        if self.patience < 1:
+            raise ConfigError(f"patience must be >= 1 epoch, got {self.patience}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything `jexo train` needs besides the data."""
+
+    name: str = "paper"
+    seed: int = 0  # the only source of randomness (jax.random keys)
+    members: int = 6  # ensemble size (paper Sec. II-D)
+    subset_fraction: float = 5 / 7  # share of training users per member (5 of 7; not given)
+    validation_subjects: int = 2  # paper: 7 training + 2 validation users
+    fem: FEMConfig = FEMConfig()
+    cpm: CPMConfig = CPMConfig()
+    fem_optim: OptimConfig = OptimConfig()
+    cpm_optim: OptimConfig = OptimConfig()
+    augment: AugmentConfig = AugmentConfig()
+    max_validation_samples: int | None = None  # subsample validation windows (speed only)
+    sigma_max_samples: int = 256  # Monte-Carlo feature samples per window for sigma_max
+
+    def __post_init__(self):
+        if self.members < 1:
+            raise ConfigError(f"members must be >= 1, got {self.members}")
+        if not 0.0 < self.subset_fraction <= 1.0:
+            raise ConfigError(f"subset_fraction must be in (0, 1], got {self.subset_fraction}")
+        if self.validation_subjects < 1:
+            raise ConfigError("validation_subjects must be >= 1 (early stopping needs them)")
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict (for the artefact's metadata and the training report)."""
+        return dataclasses.asdict(self)
+
+
+_CPU = TrainConfig(
+    name="cpu",
+    fem=FEMConfig(hidden=8, dense=16),
+    cpm=CPMConfig(widths=(64, 32, 16, 8)),
+    fem_optim=OptimConfig(learning_rate=3e-3, max_epochs=12, patience=3,
+                          max_steps_per_epoch=25),
+    cpm_optim=OptimConfig(learning_rate=2e-3, max_epochs=40, patience=6,
+                          max_steps_per_epoch=60),
+    max_validation_samples=3000,
+    sigma_max_samples=64,
+)
+
+_TINY = TrainConfig(
+    name="tiny",
+    members=3,
+    fem=FEMConfig(hidden=4, dense=8),
+    cpm=CPMConfig(widths=(16, 12, 8, 4)),
+    fem_optim=OptimConfig(learning_rate=3e-3, batch_size=64, max_epochs=3, patience=2,
+                          max_steps_per_epoch=4),
+    cpm_optim=OptimConfig(learning_rate=3e-3, batch_size=64, max_epochs=5, patience=2,
+                          max_steps_per_epoch=8),
+    augment=AugmentConfig(ratio=0.25),
+    max_validation_samples=300,
+    sigma_max_samples=16,
+)
+
+PRESETS = {"paper": TrainConfig(), "cpu": _CPU, "tiny": _TINY}
+
+
+def preset(name: str, **overrides) -> TrainConfig:
+    """A named preset (``paper``, ``cpu``, ``tiny``), optionally with top-level overrides."""
+    try:
+        config = PRESETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown training config {name!r}; known: {', '.join(PRESETS)}") \
+            from None
+    return dataclasses.replace(config, **overrides)

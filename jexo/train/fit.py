@@ -1,0 +1,220 @@
+"""Train a whole controller from a dataset: split, normalise, FEM, CPM, sigma_max.
+
+Paper Sec. II-C/D, in order:
+1. Subjects -> training and validation users (7 + 2); each member gets its own random
+   subset of the training users (:mod:`jexo.train.subsets`).
+2. Normalisers fit on the training users only (validation users stay unseen).
+3. FEM ensemble: windows -> the 12 features, all 6 x 12 nets in one jitted step, early
+   stopping per net on the validation users.
+4. CPM ensemble: ground-truth features -> the 8 joint kinematics (noise, dropout, L2 as in
+   the paper), trained on the real pairs plus interpolated ones (:mod:`jexo.train.augment`).
+5. sigma_max per output = the largest predictive std the full controller gives over the
+   validation windows (FEM Gaussian -> Monte-Carlo through the CPMs), so that K and D span
+   their range on data like the training data.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jexo.data.dataset import Dataset
+from jexo.errors import JexoError
+from jexo.models.artefact import ArtefactMeta, ControllerParams
+from jexo.models.cpm import cpm_apply, cpm_l2_penalty
+from jexo.models.ensemble import cpm_ensemble_init, fem_ensemble_init
+from jexo.models.fem import fem_apply
+from jexo.models.normalization import fit_channel_normalizer, fit_range_scaler
+from jexo.names import FEATURES, OUTPUTS
+from jexo.propagate.montecarlo import propagate_monte_carlo
+from jexo.propagate.step import StepConfig, cpm_ensemble_physical, feature_gaussian
+from jexo.train.augment import interpolate_pairs
+from jexo.train.config import OptimConfig, TrainConfig
+from jexo.train.ensemble_trainer import make_ensemble_trainer
+from jexo.train.subsets import member_sample_mask, member_subjects, split_subjects
+from jexo.x2_constants import D_S, K_S
+
+SIGMA_MAX_CHUNK = 128  # validation windows per sigma_max call
+
+
+def _train_stage(name: str, apply_fn, params, optim: OptimConfig, x, y, sample_mask,
+                 x_val, y_val, key, *, penalty_fn=None, progress: bool, log: list,
+                 log_file=None) -> tuple[Any, dict]:
+    """Train one stacked ensemble to early stopping; returns (best params, stage summary)."""
+    from tqdm.auto import tqdm
+
+    trainer = make_ensemble_trainer(apply_fn, optax.adam(optim.learning_rate),
+                                    patience=optim.patience, min_delta=optim.min_delta,
+                                    penalty_fn=penalty_fn)
+    state = trainer.init(params)
+    members, heads = state.active.shape
+    x, y = jnp.asarray(x), jnp.asarray(y)
+    start = time.perf_counter()
+    bar = tqdm(range(optim.max_epochs), desc=f"train {name}", disable=not progress,
+               unit="epoch", dynamic_ncols=True)
+    for epoch in bar:
+        key, sub = jax.random.split(key)
+        state, losses = trainer.train_epoch(state, x, y, sample_mask, optim.batch_size, sub,
+                                            optim.max_steps_per_epoch)
+        val = trainer.validation_loss(state.params, x_val, y_val)
+        was_active = np.asarray(state.active)
+        state = trainer.end_epoch(state, val)
+        active = np.asarray(state.active)
+        record = {
+            "stage": name,
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(np.asarray(losses)[:, was_active])),
+            "val_loss": float(np.mean(np.asarray(val))),
+            "best_val_loss": float(np.mean(np.asarray(state.best_loss))),
+            "members_training": int(active.any(axis=1).sum()),
+            "nets_training": int(active.sum()),
+            "seconds": round(time.perf_counter() - start, 2),
+        }
+        log.append(record)
+        if log_file is not None:
+            log_file.write(json.dumps(record) + "\n")
+            log_file.flush()
+        bar.set_postfix(loss=f"{record['train_loss']:.4f}", val=f"{record['val_loss']:.4f}",
+                        members=f"{record['members_training']}/{members}")
+        if not active.any():
+            break
+    bar.close()
+    best_epoch = np.asarray(state.best_loss)
+    summary = {
+        "epochs": int(state.epoch),
+        "seconds": round(time.perf_counter() - start, 2),
+        "best_val_loss_per_member": np.mean(best_epoch, axis=1).round(6).tolist(),
+        "stopped_early_nets": int((~np.asarray(state.active)).sum()),
+        "nets": members * heads,
+    }
+    return state.best_params, summary
+
+
+def _subsample(rows: np.ndarray, limit: int | None, key: jax.Array) -> np.ndarray:
+    if limit is None or len(rows) <= limit:
+        return rows
+    return np.sort(np.asarray(jax.random.choice(key, rows, (limit,), replace=False)))
+
+
+def predictive_sigma_max(params: ControllerParams, windows: np.ndarray, config: TrainConfig,
+                         key: jax.Array) -> np.ndarray:
+    """Largest predictive output std (8,) over ``windows``, as the controller computes it.
+
+    Each window: FEM Gaussian -> ``config.sigma_max_samples`` Monte-Carlo feature samples
+    through all CPMs -> pooled std per output (the same path as ``jexo.propagate.step``).
+    """
+    step_cfg = StepConfig(n_samples=config.sigma_max_samples, fem=config.fem, cpm=config.cpm)
+
+    def window_std(window, k):
+        mu_f, sigma_f = feature_gaussian(params, window, step_cfg)
+        ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
+        return propagate_monte_carlo(ensemble, mu_f, sigma_f, k, step_cfg.n_samples)[1]
+
+    batched = jax.jit(jax.vmap(window_std))
+    keys = jax.random.split(key, len(windows))
+    stds = [batched(jnp.asarray(windows[i:i + SIGMA_MAX_CHUNK]), keys[i:i + SIGMA_MAX_CHUNK])
+            for i in range(0, len(windows), SIGMA_MAX_CHUNK)]
+    return np.max(np.concatenate([np.asarray(s) for s in stds]), axis=0)
+
+
+def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = True,
+                     log_path: str | Path | None = None
+                     ) -> tuple[ControllerParams, ArtefactMeta, dict]:
+    """Train FEM and CPM ensembles and return ``(params, meta, report)``.
+
+    Args:
+        dataset: windows and labels of all subjects (``jexo.data.dataset.load_dataset``).
+        config: a :class:`TrainConfig` (e.g. ``preset("cpu")``).
+        progress: show a tqdm bar per stage (epoch, loss, members still training).
+        log_path: optional JSON-lines file, one record per epoch, written as training goes.
+
+    Returns:
+        The controller's arrays, its metadata (for ``save_artefact``) and a JSON-able
+        training report (split, per-stage summaries, per-epoch log, sigma_max, timings).
+    """
+    n_subjects = len(dataset.subjects)
+    if n_subjects <= config.validation_subjects:
+        raise JexoError(f"{n_subjects} subjects in the data; training needs more than the "
+                        f"{config.validation_subjects} validation subjects")
+    started = time.perf_counter()
+    keys = iter(jax.random.split(jax.random.key(config.seed), 10))
+    train_s, val_s = split_subjects(n_subjects, config.validation_subjects, next(keys))
+    train_rows = np.flatnonzero(np.isin(dataset.subject, train_s))
+    val_rows = _subsample(np.flatnonzero(np.isin(dataset.subject, val_s)),
+                          config.max_validation_samples, next(keys))
+    subject_mask = member_subjects(len(train_s), config.members, config.subset_fraction,
+                                   next(keys))
+    sample_mask = member_sample_mask(dataset.subject[train_rows], train_s, subject_mask)
+
+    channel_norm = fit_channel_normalizer(dataset.windows[train_rows])
+    feature_scale = fit_range_scaler(dataset.features[train_rows], FEATURES)
+    output_scale = fit_range_scaler(dataset.kinematics[train_rows], OUTPUTS)
+    norm_windows = lambda rows: np.asarray(channel_norm.normalize(dataset.windows[rows]))  # noqa: E731
+    norm_features = lambda rows: np.asarray(feature_scale.normalize(dataset.features[rows]))  # noqa: E731
+    norm_kinematics = lambda rows: np.asarray(output_scale.normalize(dataset.kinematics[rows]))  # noqa: E731
+
+    log: list[dict] = []
+    log_file = open(log_path, "w") if log_path is not None else None  # noqa: SIM115
+    try:
+        fem, fem_summary = _train_stage(
+            "FEM", partial(fem_apply, cfg=config.fem),
+            fem_ensemble_init(next(keys), config.fem, config.members, len(FEATURES)),
+            config.fem_optim, norm_windows(train_rows), norm_features(train_rows), sample_mask,
+            norm_windows(val_rows), norm_features(val_rows), next(keys),
+            progress=progress, log=log, log_file=log_file)
+
+        cpm_x, cpm_y = norm_features(train_rows), norm_kinematics(train_rows)
+        aug = interpolate_pairs(cpm_x, cpm_y, dataset.condition[train_rows], config.augment,
+                                next(keys))
+        # An interpolated pair is for the members that may see both of its parents.
+        aug_mask = sample_mask[:, aug.anchor] & sample_mask[:, aug.partner]
+        cpm, cpm_summary = _train_stage(
+            "CPM", partial(cpm_apply, cfg=config.cpm),
+            cpm_ensemble_init(next(keys), config.cpm, config.members, len(OUTPUTS)),
+            config.cpm_optim, np.concatenate([cpm_x, aug.features]),
+            np.concatenate([cpm_y, aug.kinematics]),
+            np.concatenate([sample_mask, aug_mask], axis=1),
+            norm_features(val_rows), norm_kinematics(val_rows), next(keys),
+            penalty_fn=partial(cpm_l2_penalty, cfg=config.cpm), progress=progress, log=log,
+            log_file=log_file)
+    finally:
+        if log_file is not None:
+            log_file.close()
+    cpm_summary["augmented_samples"] = len(aug.features)
+
+    params = ControllerParams(
+        fem=fem, cpm=cpm, channel_norm=channel_norm, feature_scale=feature_scale,
+        output_scale=output_scale, sigma_max=jnp.ones(len(OUTPUTS), jnp.float32),
+        k_s=jnp.asarray(K_S, jnp.float32), d_s=jnp.asarray(D_S, jnp.float32))
+    sigma_max = predictive_sigma_max(params, dataset.windows[val_rows], config, next(keys))
+    params = params._replace(sigma_max=jnp.asarray(sigma_max, jnp.float32))
+
+    split = {
+        "train_subjects": [dataset.subjects[i] for i in train_s],
+        "validation_subjects": [dataset.subjects[i] for i in val_s],
+        "member_subjects": [[dataset.subjects[train_s[c]] for c in np.flatnonzero(row)]
+                            for row in subject_mask],
+    }
+    provenance = {**split, "windows": len(dataset), "train_windows": len(train_rows),
+                  "validation_windows_used": len(val_rows), "trials": len(dataset.trials),
+                  "train_config": config.to_dict()}
+    meta = ArtefactMeta(fem=config.fem, cpm=config.cpm, members=config.members,
+                        provenance=provenance)
+    report = {
+        "config": config.to_dict(),
+        **split,
+        "fem": fem_summary,
+        "cpm": cpm_summary,
+        "sigma_max": dict(zip(OUTPUTS, np.asarray(sigma_max).round(6).tolist(), strict=True)),
+        "seconds": round(time.perf_counter() - started, 2),
+        "log": log,
+    }
+    return params, meta, report
