@@ -59,5 +59,5 @@ def test_init_is_keras_default():
     expected_bias = np.zeros(4 * H)
     expected_bias[H : 2 * H] = 1.0  # forget gate bias 1
     np.testing.assert_array_equal(np.asarray(params["b"]), np.stack([expected_bias] * 2))
-    limit = np.sqrt(6 / (I + 4 * H))  # glorot uniform over the fused kernel
-    assert np.abs(np.asarray(params["w_in"])).max() <= limit
+    limit = np.sqrt(6 / (I + 4 * H))  # Keras glorot uniform over one direction's fused kernel
+    assert 0.9 * limit < np.abs(np.asarray(params["w_in"])).max() <= limit

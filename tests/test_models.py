@@ -100,8 +100,9 @@ def test_training_mode_adds_noise_and_dropout_only_when_asked():
     cpm_p = cpm_init(jax.random.PRNGKey(2), SMALL_CPM)
     window, x = random_window(), jnp.linspace(-1, 1, len(FEATURES))
     key = jax.random.PRNGKey(9)
-    for apply, p, inp, cfg in ((fem_apply, fem_p, window, SMALL_FEM),
-                               (cpm_apply, cpm_p, x, SMALL_CPM)):
+    for head, p, inp, cfg in ((fem_apply, fem_p, window, SMALL_FEM),
+                              (cpm_apply, cpm_p, x, SMALL_CPM)):
+        apply = jax.jit(head, static_argnums=2, static_argnames="train")
         clean = apply(p, inp, cfg)
         noisy = apply(p, inp, cfg, key=key, train=True)
         assert noisy != clean
@@ -110,7 +111,22 @@ def test_training_mode_adds_noise_and_dropout_only_when_asked():
                                                           else {}))
         np.testing.assert_allclose(apply(p, inp, quiet, key=key, train=True), clean, rtol=1e-6)
         with pytest.raises(ValueError, match="key"):
-            apply(p, inp, cfg, train=True)
+            head(p, inp, cfg, train=True)
+
+
+def test_inference_graph_carries_no_training_randomness():
+    fem_p = jax.eval_shape(lambda: fem_ensemble_init(jax.random.PRNGKey(0), SMALL_FEM, 2, 3))
+    cpm_p = jax.eval_shape(lambda: cpm_ensemble_init(jax.random.PRNGKey(0), SMALL_CPM, 2, 3))
+    window, batch = random_window(), jnp.zeros((4, len(FEATURES)))
+    inference = str(jax.make_jaxpr(
+        lambda f, c: (fem_ensemble_apply(f, window, SMALL_FEM),
+                      cpm_ensemble_apply(c, batch, SMALL_CPM)))(fem_p, cpm_p))
+    training = str(jax.make_jaxpr(
+        lambda f, c, k: (fem_ensemble_apply(f, window, SMALL_FEM, key=k, train=True),
+                         cpm_ensemble_apply(c, batch, SMALL_CPM, key=k, train=True)))(
+        fem_p, cpm_p, jax.random.PRNGKey(0)))
+    assert "random_bits" in training or "threefry" in training
+    assert "random_bits" not in inference and "threefry" not in inference
 
 
 def test_l2_penalty_is_coefficient_times_squared_hidden_kernels():

@@ -2,8 +2,13 @@
 
 import json
 import math
+import re
 import shutil
+import signal
 import subprocess
+import sys
+import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -11,6 +16,9 @@ import numpy as np
 import pytest
 from _serve import log_samples, small_artefact
 
+from jexo.cli import main
+from jexo.names import FEATURES
+from jexo.propagate.realtime import RAW_COLUMNS
 from jexo.serve.client import Client
 from jexo.serve.protocol import (
     SENSOR_FIELDS,
@@ -19,7 +27,7 @@ from jexo.serve.protocol import (
     pack_sensor,
     unpack_reference,
 )
-from jexo.serve.server import JexoServer, load_realtime
+from jexo.serve.server import JexoServer, load_realtime, reset_realtime
 from jexo.serve.session import Session
 from jexo.serve.udp import SequenceTracker
 
@@ -44,19 +52,28 @@ class RecordingController:
     def __init__(self, controller):
         self.controller, self.samples = controller, []
 
-    def push(self, sample, command):
-        self.samples.append(dict(sample))
-        return self.controller.push(sample, command)
+    @property
+    def command(self):
+        return self.controller.command
+
+    @command.setter
+    def command(self, command):
+        self.controller.command = command
+
+    def push(self, sample, t):
+        self.samples.append({"time": t, **dict(zip(SENSOR_FIELDS, sample, strict=True))})
+        return self.controller.push(sample, t)
 
 
 @pytest.fixture(scope="module")
 def realtime(tmp_path_factory):
-    return load_realtime(small_artefact(tmp_path_factory.mktemp("run")), seed=0)
+    # A generous deadline: these tests are about behaviour, not about this machine's speed.
+    return load_realtime(small_artefact(tmp_path_factory.mktemp("run")), deadline_s=5.0)
 
 
 @pytest.fixture
 def server(realtime):
-    realtime.reset()
+    reset_realtime(realtime)  # a fresh stream for every test
     controller = RecordingController(realtime)
     server = JexoServer(controller, session=RecordingSession())
     server.start()
@@ -64,9 +81,15 @@ def server(realtime):
     server.stop()
 
 
-def health(server) -> dict:
-    with urllib.request.urlopen(f"{server.url}health", timeout=5) as response:
-        return json.load(response)
+def health(server, settled=lambda body: True) -> dict:
+    """GET /health, again until ``settled(body)`` (the loop counts a reply after sending it)."""
+    for _ in range(50):
+        with urllib.request.urlopen(f"{server.url}health", timeout=5) as response:
+            body = json.load(response)
+        if settled(body):
+            break
+        time.sleep(0.02)
+    return body
 
 
 def test_c_client_round_trip(server, tmp_path):
@@ -96,9 +119,9 @@ def test_c_client_round_trip(server, tmp_path):
         assert parsed["status"] == sent.status and parsed["step"] == sent.step_index
         for name in ("theta_d", "dtheta_d", "K", "D", "mu_f", "sigma_f"):
             assert parsed[name] == list(getattr(sent, name)), name
-    assert replies[0]["status"] == STATUS_CODES["warming_up"]
+    assert replies[0]["status"] == STATUS_CODES["window_filling"]
     assert replies[349]["status"] == STATUS_CODES["ok"]
-    assert replies[350]["status"] == STATUS_CODES["invalid_sample"]
+    assert replies[350]["status"] == STATUS_CODES["bad_sensor"]
     assert replies[350]["K"] == [0.0] * 4 and replies[350]["D"] == [0.0] * 4
 
 
@@ -132,12 +155,12 @@ def test_invalid_datagrams_are_counted_dropped_and_survived(server):
             client.send_raw(pack_sensor(SensorMessage.from_columns(seq, 0, good)))
         reply = client.exchange(good)  # seq 11: the server is still answering
     assert reply.seq_answered == 11
-    body = health(server)
+    body = health(server, lambda b: b["messages_out"] == 2)
     expected = {reason: len(d) for reason, d in bad.items()} | {"out_of_order": 2}
     assert body["drops"] == expected
     assert body["messages_in"] == 2 + sum(expected.values())
     assert body["messages_out"] == 2 and body["steps"] == 2
-    assert body["fallbacks"] == {"warming_up": 2}
+    assert body["fallbacks"] == {"window_filling": 2}
     assert set(body["step_latency"]) == {"p50_ms", "p90_ms", "p99_ms", "max_ms"}
     assert body["udp"]["port"] == server.udp_address[1]
 
@@ -148,14 +171,16 @@ def test_nan_sample_gives_the_safe_fallback(server):
         assert statuses[-1] == "ok"  # 0.4 s of samples fill the window
         broken = dict(next(log_samples()), time=1.0, tau_hip_r=math.nan)
         reply = client.exchange(broken)
-    assert reply.status_name == "invalid_sample"
+    assert reply.status_name == "bad_sensor"
     assert reply.K == (0.0,) * 4 and reply.D == (0.0,) * 4
-    assert health(server)["fallbacks"]["invalid_sample"] == 1
+    assert health(server)["fallbacks"]["bad_sensor"] == 1
 
 
 def test_controller_exception_answers_transparent_and_keeps_serving():
     class Flaky:
-        def push(self, sample, command):
+        command = None
+
+        def push(self, sample, t):
             raise RuntimeError("boom")
 
     server = JexoServer(Flaky())
@@ -168,6 +193,10 @@ def test_controller_exception_answers_transparent_and_keeps_serving():
     assert [r.status_name for r in replies] == ["error"] * 3
     assert all(r.K == (0.0,) * 4 and r.D == (0.0,) * 4 for r in replies)
     assert server.metrics.snapshot()["fallbacks"] == {"error": 3}
+
+
+def test_wire_order_is_the_realtime_loops_order():
+    assert SENSOR_FIELDS == RAW_COLUMNS
 
 
 def test_sequence_numbers_are_serial_per_sender():
@@ -191,3 +220,69 @@ def test_reference_datagram_is_what_the_client_decodes(server):
     reply = unpack_reference(datagram)
     assert len(datagram) == 360 and reply.seq_answered == 3
     assert reply.client_time_ns == 123456789 and reply.step_latency_s > 0
+
+
+def test_serve_command_announces_loopback_and_stops_on_sigterm(tmp_path):
+    run_dir = small_artefact(tmp_path / "run")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "jexo.cli", "serve", "--model", str(run_dir), "--port", "0",
+         "--ui-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        announce = process.stdout.readline()
+        assert "loopback only" in announce, (announce, process.stderr.read())
+        port = int(re.search(r"UDP references on 127\.0\.0\.1:(\d+)", announce)[1])
+        with Client(("127.0.0.1", port), timeout_s=10) as client:
+            assert client.exchange(next(log_samples())).status_name == "window_filling"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=20) == 0
+    finally:
+        process.kill()
+        process.communicate()
+
+
+def test_serve_command_names_a_missing_model(tmp_path, capsys):
+    assert main(["serve", "--model", str(tmp_path / "no_such_run")]) == 2
+    assert "no_such_run" in capsys.readouterr().err
+
+
+def post(server, path: str, body) -> tuple[int, dict]:
+    request = urllib.request.Request(f"{server.url}{path}", data=json.dumps(body).encode(),
+                                     headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(request, timeout=5) as response:
+            return response.status, json.load(response)
+    except urllib.error.HTTPError as err:
+        return err.code, json.load(err)
+
+
+def test_therapist_change_applies_on_the_next_step_and_is_logged(server):
+    index = FEATURES.index("step_clearance_r")
+    with Client(server.udp_address, timeout_s=5) as client:
+        samples = log_samples(repeat=2)
+        for _ in range(200):
+            before = client.exchange(next(samples))
+        assert before.status_name == "ok" and before.mu_f[index] != np.float32(0.12)
+        assert post(server, "api/override", {"feature": "step_clearance_r", "value": 0.12}) == (
+            200, {"command": {"overrides": {"step_clearance_r": 0.12}, "phase_advance": 0.0}})
+        after = client.exchange(next(samples))  # the very next sample
+        assert after.mu_f[index] == np.float32(0.12)
+        assert post(server, "api/reset", {})[0] == 200
+        assert client.exchange(next(samples)).mu_f[index] != np.float32(0.12)
+    changes = server.session.changes
+    assert [c["action"] for c in changes] == ["override", "reset"]
+    assert all(abs(c["time_unix_s"] - time.time()) < 60 and "T" in c["time_utc"]
+               for c in changes)
+
+
+@pytest.mark.parametrize("path, body, message", [
+    ("api/override", {"feature": "step_lenght_l", "value": 0.3}, "feature must be one of"),
+    ("api/override", {"feature": "phase_cos_l", "value": 0.3}, "feature must be one of"),
+    ("api/override", {"feature": "step_length_l", "value": 34}, "plausible range"),
+    ("api/override", {"feature": "step_length_l", "value": "0.3"}, "must be a number"),
+    ("api/phase_advance", {"delta": None}, "delta must be a number"),
+    ("api/phase_advance", [], "delta must be a number"),
+])
+def test_bad_therapist_requests_are_refused_with_a_reason(server, path, body, message):
+    status, answer = post(server, path, body)
+    assert status == 400 and message in answer["error"]
+    assert server.session.command.overrides == {} and server.session.changes == []

@@ -18,6 +18,16 @@ def add_arguments(parser) -> None:
                         help=f"UDP port for sensor samples (default {DEFAULT_UDP_PORT})")
     parser.add_argument("--ui-port", type=int, default=DEFAULT_UI_PORT,
                         help=f"HTTP port of the therapist page (default {DEFAULT_UI_PORT})")
+    parser.add_argument("--step-every", type=int, default=1, metavar="K",
+                        help="run the controller step every K-th sensor sample (default 1: "
+                        "every sample; 7 is the paper's ~50 Hz at 333 Hz)")
+    parser.add_argument("--deadline-ms", type=float, default=None,
+                        help="a step slower than this is 'late' and answered transparent "
+                        "(default: K sensor periods, 3 ms per period)")
+    parser.add_argument("--mode", choices=("mc", "sigma"), default="mc",
+                        help="propagation: Monte-Carlo (the paper's, default) or sigma points")
+    parser.add_argument("--n-samples", type=int, default=None,
+                        help="Monte-Carlo samples per step (default: the controller's, 256)")
     parser.add_argument("--seed", type=int, default=0,
                         help="PRNG seed of the Monte-Carlo propagation (default 0)")
 
@@ -28,8 +38,19 @@ def run(args) -> int:
     from jexo.errors import ConfigError
     from jexo.serve.server import JexoServer, load_realtime
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    controller = load_realtime(args.model, seed=args.seed)
+    handler = logging.StreamHandler()  # jexo's own log (therapist changes) at INFO
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
+    logging.getLogger("jexo").addHandler(handler)
+    logging.getLogger("jexo").setLevel(logging.INFO)
+    logging.getLogger("jexo").propagate = False  # libraries may configure the root logger
+    if args.step_every < 1:
+        raise ConfigError(f"--step-every must be >= 1, got {args.step_every}")
+    options = {"mode": args.mode} | ({} if args.n_samples is None
+                                     else {"n_samples": args.n_samples})
+    deadline_s = None if args.deadline_ms is None else args.deadline_ms / 1e3
+    # Loads the artefact and compiles the step now, not on the exoskeleton's first samples.
+    controller = load_realtime(args.model, seed=args.seed, step_every=args.step_every,
+                               deadline_s=deadline_s, **options)
     try:
         server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port)
     except OSError as err:

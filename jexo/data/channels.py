@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from jexo import names
-from jexo.data.kinematics import _namespace, relative_foot_position
+from jexo.data.kinematics import array_namespace, relative_foot_position
 from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
 
 
@@ -29,7 +29,7 @@ def compute_channels(columns: dict, thigh_length: float = THIGH_LENGTH_M,
     Returns:
         Array ``(T, len(channels))`` (or ``(len(channels),)`` for one sample), physical units.
     """
-    xp = _namespace(columns["hip_l"])
+    xp = array_namespace(columns["hip_l"])
     derived = {}
     if "foot_dx" in channels or "foot_dz" in channels:
         derived["foot_dx"], derived["foot_dz"] = relative_foot_position(

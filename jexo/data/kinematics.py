@@ -17,7 +17,7 @@ def ankle_position(hip, knee, trunk, thigh_length=THIGH_LENGTH_M, shank_length=S
 
     Works on scalars or arrays of any matching shape (numpy or jax arrays).
     """
-    xp = _namespace(hip)
+    xp = array_namespace(hip)
     thigh = hip - trunk
     shank = thigh - knee
     x = thigh_length * xp.sin(thigh) + shank_length * xp.sin(shank)
@@ -33,7 +33,8 @@ def relative_foot_position(hip_l, knee_l, hip_r, knee_r, trunk,
     return xl - xr, zl - zr
 
 
-def _namespace(x):
+def array_namespace(x):
+    """numpy or jax.numpy, whichever ``x`` belongs to."""
     if type(x).__module__.startswith("jax"):
         import jax.numpy as jnp
 

@@ -3,6 +3,12 @@
 API summary (all pure functions over plain dict params; ``cfg`` only sets speed/training
 knobs, every shape is read from the params):
 
+Why no nnx Modules: the recurrent core is written for speed (input projection hoisted out
+of the scan, gates fused, directions batched), which ``nnx.LSTMCell``/``nnx.RNN`` do not
+express; a Module would only hold the same arrays, and ``split``/``merge`` around every call
+adds nothing for vmap, orbax or the fused fast path, which all want plain dicts. flax's
+``nnx.LSTMCell`` is the reference our LSTM is tested against (tests/test_lstm.py).
+
 Heads, one example and one net (``fem.py``, ``cpm.py``):
     FEMConfig(hidden=32, dense=64, noise_std=0.01, unroll=1, window_length=30, channels=15)
     fem_init(key, cfg) -> params;  fem_apply(params, window (T, C), cfg, *, key, train) -> ()

@@ -210,6 +210,16 @@ def _fsync_write(path: Path, text: str) -> None:
         os.fsync(f.fileno())
 
 
+def _fsync_dir(path: Path) -> None:
+    """Make a rename inside ``path`` durable (POSIX; a no-op where directories can't open)."""
+    if hasattr(os, "O_DIRECTORY"):
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def write_manifest(version_dir: Path) -> None:
     """Record size and sha256 of every file under ``version_dir`` in its manifest."""
     entries = {}
@@ -281,15 +291,19 @@ def save_artefact(
     staging = root / f".partial-{version}"
     staging.mkdir()
     checkpointer = ocp.StandardCheckpointer()
-    checkpointer.save((staging / PARAMS_DIR).absolute(), tree)
-    checkpointer.wait_until_finished()
-    checkpointer.close()
+    try:
+        checkpointer.save((staging / PARAMS_DIR).absolute(), tree)
+        checkpointer.wait_until_finished()
+    finally:
+        checkpointer.close()
     _fsync_write(staging / META_FILE, json.dumps(meta.to_json(), indent=1))
     write_manifest(staging)
     os.rename(staging, root / version)
     # The switch: a rename over CURRENT is atomic, so a reader sees the old or the new.
     _fsync_write(root / f".{CURRENT_FILE}.tmp", version)
+    _fsync_dir(root)
     os.replace(root / f".{CURRENT_FILE}.tmp", root / CURRENT_FILE)
+    _fsync_dir(root)
     for stale in root.iterdir():
         if stale.is_dir() and stale.name != version:
             shutil.rmtree(stale, ignore_errors=True)  # old versions, crashed saves
@@ -335,9 +349,12 @@ def load_artefact(
     _verify_manifest(version_dir)
     meta = ArtefactMeta.from_json(raw_meta)
     _check_names(meta, {"channels": channels, "features": features, "outputs": outputs})
+    checkpointer = ocp.StandardCheckpointer()
     try:
-        tree = ocp.StandardCheckpointer().restore((version_dir / PARAMS_DIR).absolute())
+        tree = checkpointer.restore((version_dir / PARAMS_DIR).absolute())
     except Exception as err:  # orbax/tensorstore raise many types; name the cause
         raise CheckpointError(f"cannot read parameters in {version_dir}: {err}") from err
+    finally:
+        checkpointer.close()
     _check_shapes(tree, meta)
     return _from_tree(tree), meta

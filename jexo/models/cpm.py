@@ -17,8 +17,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from jax.nn import initializers
 
+from jexo.models.initializers import glorot_uniform_many
 from jexo.names import FEATURES
 
 CPMParams = dict[str, dict[str, jax.Array]]
@@ -52,14 +52,12 @@ def _layer_names(params: CPMParams) -> list[str]:
 def cpm_init(key: jax.Array, cfg: CPMConfig) -> CPMParams:
     """Random (Keras-default: Glorot-uniform kernels, zero biases) parameters of one head."""
     sizes = (cfg.inputs, *cfg.widths, 1)
-    keys = jax.random.split(key, len(sizes) - 1)
+    shapes = list(zip(sizes[:-1], sizes[1:], strict=True))
     names = [f"dense_{i}" for i in range(len(cfg.widths))] + ["out"]
+    kernels = glorot_uniform_many(key, shapes)
     return {
-        name: {
-            "w": initializers.glorot_uniform()(k, (n_in, n_out)),
-            "b": jnp.zeros((n_out,)),
-        }
-        for name, k, n_in, n_out in zip(names, keys, sizes[:-1], sizes[1:], strict=True)
+        name: {"w": w, "b": jnp.zeros((shape[1],))}
+        for name, w, shape in zip(names, kernels, shapes, strict=True)
     }
 
 

@@ -30,16 +30,21 @@ def _stacked_init(init_one, key: jax.Array, cfg, members: int, heads: int):
     return jax.vmap(jax.vmap(lambda k: init_one(k, cfg)))(keys)
 
 
+@partial(jax.jit, static_argnums=(1, 2, 3))
 def fem_ensemble_init(
     key: jax.Array,
     cfg: FEMConfig = DEFAULT_FEM_CONFIG,
     members: int = DEFAULT_MEMBERS,
     heads: int = len(FEATURES),
 ) -> FEMParams:
-    """Independent random FEM heads stacked with leaves (members, heads, ...)."""
+    """Independent random FEM heads stacked with leaves (members, heads, ...).
+
+    Jitted (config, members and heads static): compiled once per process and shape.
+    """
     return _stacked_init(fem_init, key, cfg, members, heads)
 
 
+@partial(jax.jit, static_argnums=(1, 2, 3))
 def cpm_ensemble_init(
     key: jax.Array,
     cfg: CPMConfig = DEFAULT_CPM_CONFIG,

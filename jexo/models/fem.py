@@ -22,9 +22,9 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from jax.nn import initializers
 
-from jexo.models.lstm import bilstm, bilstm_init
+from jexo.models.initializers import glorot_uniform_many, orthogonal
+from jexo.models.lstm import bilstm, bilstm_params
 from jexo.names import CHANNELS, WINDOW_LENGTH
 
 FEMParams = dict[str, dict[str, jax.Array]]
@@ -57,15 +57,18 @@ class FEMConfig:
 DEFAULT_FEM_CONFIG = FEMConfig()
 
 def fem_init(key: jax.Array, cfg: FEMConfig) -> FEMParams:
-    """Random (Keras-default) parameters of one FEM head."""
-    k1, k2, k3, k4 = jax.random.split(key, 4)
-    glorot = initializers.glorot_uniform()
-    flat = cfg.window_length * 2 * cfg.hidden
+    """Random (Keras-default, see ``bilstm_init``) parameters of one FEM head."""
+    k_w, k_rec = jax.random.split(key)
+    h, flat = cfg.hidden, cfg.window_length * 2 * cfg.hidden
+    w1, w2, w_dense, w_out = glorot_uniform_many(
+        k_w, [(2, cfg.channels, 4 * h), (2, 2 * h, 4 * h), (flat, cfg.dense), (cfg.dense, 1)]
+    )
+    w_rec = orthogonal(k_rec, 4, h, 4 * h)  # both layers in one draw: one QR to compile
     return {
-        "lstm1": bilstm_init(k1, cfg.channels, cfg.hidden),
-        "lstm2": bilstm_init(k2, 2 * cfg.hidden, cfg.hidden),
-        "dense": {"w": glorot(k3, (flat, cfg.dense)), "b": jnp.zeros((cfg.dense,))},
-        "out": {"w": glorot(k4, (cfg.dense, 1)), "b": jnp.zeros((1,))},
+        "lstm1": bilstm_params(w1, w_rec[:2]),
+        "lstm2": bilstm_params(w2, w_rec[2:]),
+        "dense": {"w": w_dense, "b": jnp.zeros((cfg.dense,))},
+        "out": {"w": w_out, "b": jnp.zeros((1,))},
     }
 
 

@@ -3,8 +3,9 @@
 FLOPs count a multiply-add as 2 (``matmul``) and each elementwise op (bias add, activation,
 LSTM cell arithmetic) as 1 (``total`` = matmul + elementwise). One call = the FEM ensemble
 on one window plus the CPM ensemble on N feature samples (the controller step's work, minus
-the small Gaussian fits). At h=32, dense=64, CPM (128, 64, 32, 16), 6 members: about 216
-MFLOP at N=32 and 483 MFLOP at N=256 (the performance issue's reference).
+the small Gaussian fits). At h=32, dense=64, CPM (128, 64, 32, 16), 6 members this gives
+213.6 / 219.1 MFLOP (matmul / total) at N=32 and 478.2 / 488.9 at N=256, within 1.5 % of
+the performance issue's reference (216 and 483 MFLOP); the FEM is 44 MiB of f32 weights.
 """
 
 from __future__ import annotations

@@ -24,26 +24,28 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.nn import initializers
+
+from jexo.models.initializers import glorot_uniform_many, orthogonal
 
 LSTMParams = dict[str, jax.Array]
+
+
+def bilstm_params(w_in: jax.Array, w_rec: jax.Array) -> LSTMParams:
+    """A layer from kernels (2, I, 4H) and (2, H, 4H): zero bias but the forget gate's, 1."""
+    hidden = w_rec.shape[-2]
+    b = jnp.zeros((2, 4 * hidden), jnp.float32).at[:, hidden : 2 * hidden].set(1.0)
+    return {"w_in": w_in, "w_rec": w_rec, "b": b}
 
 
 def bilstm_init(key: jax.Array, in_features: int, hidden: int) -> LSTMParams:
     """Keras-default initialisation of one bidirectional layer.
 
-    Glorot-uniform input kernel, orthogonal recurrent kernel, zero bias except the forget
-    gate's, which is 1 (Keras ``unit_forget_bias=True``).
+    Glorot-uniform input kernel, orthogonal recurrent kernel (per direction, over the fused
+    4H gate axis, as Keras), forget-gate bias 1 (Keras ``unit_forget_bias=True``).
     """
     k_in, k_rec = jax.random.split(key)
-    w_in = initializers.glorot_uniform()(k_in, (2, in_features, 4 * hidden), jnp.float32)
-    # Orthogonal per direction over the fused (H, 4H) matrix, as Keras does.
-    rec_keys = jax.random.split(k_rec, 2)
-    w_rec = jax.vmap(lambda k: initializers.orthogonal()(k, (hidden, 4 * hidden), jnp.float32))(
-        rec_keys
-    )
-    b = jnp.zeros((2, 4 * hidden), jnp.float32).at[:, hidden : 2 * hidden].set(1.0)
-    return {"w_in": w_in, "w_rec": w_rec, "b": b}
+    (w_in,) = glorot_uniform_many(k_in, [(2, in_features, 4 * hidden)])
+    return bilstm_params(w_in, orthogonal(k_rec, 2, hidden, 4 * hidden))
 
 
 def input_projection(params: LSTMParams, x: jax.Array) -> jax.Array:

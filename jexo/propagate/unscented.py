@@ -10,11 +10,15 @@ transform's weights (Julier & Uhlmann 2004; Wan & van der Merwe 2000):
 Each member's CPM outputs at the sigma points give that member's mean and variance; members
 are pooled with the law of total variance (mean of the per-member variances + variance of
 the member means), which is exactly what the Monte-Carlo pooled fit estimates as N -> inf,
-so the two modes estimate the same quantity. The default (alpha = 1, beta = 0, kappa = 3 - n)
-is the 3-point Gauss-Hermite rule on each axis (spread sqrt(3) sigma), exact for outputs
-that are sums of per-feature polynomials up to degree 5; ``scripts/sigma_point_accuracy.py``
-compares it with kappa = 0 (the cubature rule) and with Monte-Carlo at several N. A negative
-centre weight can make a variance estimate negative: it is clamped at 0.
+so the two modes estimate the same quantity.
+
+Default alpha = 1, beta = 0, kappa = 0: lambda = 0, the centre weight is 0 and the 2n axis
+points at +- sqrt(n) sigma carry 1 / (2n) each: the spherical-radial cubature rule
+(Arasaratnam & Haykin 2009), all weights positive. ``kappa = 3 - n`` (the classic choice,
+a per-axis 3-point Gauss-Hermite rule) puts weight 1 - n/3 = -3 on the centre point; measured
+with ``scripts/sigma_point_accuracy.py`` it is 5-10x less accurate on the CPM ensemble, so it
+is not the default. A negative variance estimate (possible with a negative centre weight) is
+clamped at 0.
 """
 
 from __future__ import annotations
@@ -30,16 +34,15 @@ from jexo.propagate.montecarlo import EnsembleFn
 
 @dataclass(frozen=True)
 class UnscentedConfig:
-    """Scaled unscented transform parameters; ``kappa=None`` means ``3 - n``."""
+    """Scaled unscented transform parameters (defaults: the cubature rule)."""
 
     alpha: float = 1.0
     beta: float = 0.0
-    kappa: float | None = None
+    kappa: float = 0.0
 
     def weights(self, n: int) -> tuple[float, float, float, float]:
         """(spread, Wm_0, Wc_0, W_i) for an n-dimensional Gaussian."""
-        kappa = 3.0 - n if self.kappa is None else self.kappa
-        scale = self.alpha**2 * (n + kappa)  # n + lambda
+        scale = self.alpha**2 * (n + self.kappa)  # n + lambda
         if scale <= 0:
             raise ValueError(f"UnscentedConfig gives n + lambda = {scale} <= 0 for n = {n}")
         lam = scale - n

@@ -1,1 +1,46 @@
-"""jexo.serve"""
+"""jexo.serve: the controller over UDP for a C/C++ exoskeleton loop, and the therapist's page.
+
+    jexo serve --model RUN_DIR [--host 127.0.0.1] [--port 9333] [--ui-port 8333]
+
+Modules, one idea each:
+    protocol.py   the versioned binary wire format (docs/protocol.md), pack/unpack
+    client.py     a Python client (users, tests, scripts/soak.py)
+    udp.py        the UDP loop: validate -> push into the real-time controller -> reply
+    session.py    the therapist's command and the latest reference, shared between threads
+    metrics.py    counters and step latency percentiles (/health)
+    web.py        the page's ASGI app: /, /ws, /health, /api/*
+    server.py     both together, warm-up, clean shutdown on SIGINT/SIGTERM
+
+The client side (protocol, client) needs neither jax nor the web stack; the server side
+loads on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from jexo.serve.client import Client as Client
+from jexo.serve.protocol import ProtocolError as ProtocolError
+from jexo.serve.protocol import ReferenceMessage as ReferenceMessage
+from jexo.serve.protocol import SensorMessage as SensorMessage
+
+_LAZY = {
+    "JexoServer": "jexo.serve.server",
+    "load_realtime": "jexo.serve.server",
+    "warm_up": "jexo.serve.server",
+    "UdpServer": "jexo.serve.udp",
+    "Session": "jexo.serve.session",
+    "Metrics": "jexo.serve.metrics",
+    "create_app": "jexo.serve.web",
+}
+
+__all__ = ["Client", "ProtocolError", "ReferenceMessage", "SensorMessage", *_LAZY]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jexo.serve' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

@@ -15,8 +15,10 @@ SENSOR_PERIOD_S = 1.0 / 333.0  # the X2's 333 Hz loop: a step slower than this m
 class Metrics:
     """Messages in/out, drops by reason, fallbacks by reason and step latencies.
 
-    Latencies live in a ring of the last ``window`` steps, so percentiles describe recent
-    behaviour and memory stays fixed for a server that runs for days.
+    A sample's latency is the wall time of its push (ingest, and the controller step when
+    one runs). Latencies live in a ring of the last ``window`` samples, so percentiles
+    describe recent behaviour and memory stays fixed for a server that runs for days;
+    ``deadline_misses`` counts over the whole run.
     """
 
     def __init__(self, window: int = 20_000, deadline_s: float = SENSOR_PERIOD_S):
@@ -27,6 +29,7 @@ class Metrics:
         self.messages_in = 0
         self.messages_out = 0
         self.deadline_misses = 0
+        self.controller_steps = 0
         self.drops: Counter[str] = Counter({reason: 0 for reason in DROP_REASONS})
         self.fallbacks: Counter[str] = Counter()
 
@@ -42,12 +45,14 @@ class Metrics:
         with self._lock:
             self.drops[reason] += 1
 
-    def stepped(self, latency_s: float, status: str) -> None:
-        """Record one controller push: its latency and, unless "ok", its fallback reason."""
+    def handled(self, latency_s: float, status: str, stepped: bool = False) -> None:
+        """Record one sample pushed into the controller: the time it took and, unless "ok",
+        the fallback reason of its reply."""
         with self._lock:
             self._latency[self._count % len(self._latency)] = latency_s
             self._count += 1
             self.deadline_misses += latency_s > self.deadline_s
+            self.controller_steps += bool(stepped)
             if status != "ok":
                 self.fallbacks[status] += 1
 
@@ -71,7 +76,8 @@ class Metrics:
                 "drops": dict(self.drops),
                 "dropped_total": sum(self.drops.values()),
                 "fallbacks": dict(self.fallbacks),
-                "steps": self._count,
+                "samples_handled": self._count,
+                "controller_steps": self.controller_steps,
                 "deadline_s": self.deadline_s,
                 "deadline_misses": self.deadline_misses,
                 "step_latency": percentiles,

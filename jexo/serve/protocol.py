@@ -50,14 +50,15 @@ _REFERENCE = struct.Struct(REFERENCE_FORMAT)
 SENSOR_SIZE = _SENSOR.size
 REFERENCE_SIZE = _REFERENCE.size
 
-# Reference status on the wire. 0 means the stiffness and damping come from a fresh step;
-# every other code is a safe fallback (K = D = 0, transparent) and names why.
+# Reference status on the wire: the real-time loop's status names
+# (jexo.propagate.realtime.STATUS_NAMES) plus the server's own "error". 0 means K and D come
+# from a fresh step; every other code is a safe fallback (K = D = 0, transparent).
 STATUS_CODES = {
     "ok": 0,
-    "warming_up": 1,  # the 100 Hz window is not full yet
-    "invalid_sample": 2,  # NaN or implausible sensor values
-    "late": 3,  # the step missed its deadline
-    "stale": 4,  # no recent samples (a gap in the stream)
+    "window_filling": 1,  # the 300 ms window is not full yet
+    "bad_sensor": 2,  # NaN or implausible sensor values, or time not moving forward
+    "sensor_gap": 3,  # a gap in the stream: the window restarts
+    "late": 4,  # the step missed its deadline
     "error": 5,  # the controller raised; the server kept running
     "other": 255,  # a fallback reason this protocol version has no code for
 }

@@ -14,14 +14,49 @@ import signal
 import socket
 import threading
 
+import numpy as np
 import uvicorn
 
-from jexo.serve.metrics import Metrics
+from jexo.names import SENSOR_RATE_HZ
+from jexo.serve.metrics import SENSOR_PERIOD_S, Metrics
 from jexo.serve.session import Session
 from jexo.serve.udp import RealtimeLike, UdpServer
 from jexo.serve.web import create_app
 
 logger = logging.getLogger("jexo.serve")
+
+
+def load_realtime(run_dir, *, seed: int = 0, step_every: int = 1,
+                  deadline_s: float | None = None, **step_options) -> RealtimeLike:
+    """The real-time controller of a trained run, compiled and ready for :class:`JexoServer`.
+
+    Args:
+        run_dir: a training run directory (or its ``controller/`` artefact).
+        seed: PRNG seed of the Monte-Carlo propagation.
+        step_every, deadline_s: :class:`jexo.propagate.realtime.RealtimeConfig` fields
+            (run the step every k-th sample; a slower step is ``late``).
+        **step_options: :class:`jexo.propagate.step.StepConfig` fields (``mode``,
+            ``n_samples``).
+    """
+    from jexo.propagate.controller import load
+    from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController
+
+    config = RealtimeConfig(step_every=step_every, deadline_s=deadline_s)
+    realtime = RealtimeController(load(run_dir, **step_options), config, seed=seed)
+    # The constructor compiles for its fresh state; the state a push returns is committed to
+    # the device, which jit compiles once more (seconds): do it now, not on sample two.
+    for t in (0.0, 1.0 / SENSOR_RATE_HZ):
+        realtime.push(np.zeros(len(RAW_COLUMNS)), t)
+    reset_realtime(realtime)
+    return realtime
+
+
+def reset_realtime(realtime) -> None:
+    """Start a new stream: empty window, no previous sample time, latest reference zero."""
+    from jexo.propagate.realtime import init_state
+
+    realtime.state = init_state(realtime.config)
+    realtime._last_time = None  # RealtimeController has no public reset (yet)
 
 
 class _Uvicorn(uvicorn.Server):
@@ -41,12 +76,14 @@ class JexoServer:
     def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None):
         self.session = session or Session()
-        self.metrics = Metrics()
+        config = getattr(controller, "config", None)  # the loop's own deadline, if it has one
+        self.metrics = Metrics(deadline_s=getattr(config, "deadline", SENSOR_PERIOD_S))
         self.udp = UdpServer(controller, self.session, self.metrics, host, port)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._ui_socket.bind((host, ui_port))
+        self._ui_socket.listen(128)  # connections queue from now on, before uvicorn runs
         self.ui_address = self._ui_socket.getsockname()
         self._closing = threading.Event()
         app = create_app(self.session, self.metrics, udp_address=self.udp_address,

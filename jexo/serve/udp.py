@@ -42,10 +42,13 @@ MAX_SENDERS = 64  # sequence state kept for this many recent senders
 
 
 class RealtimeLike(Protocol):
-    """What the loop needs from :class:`jexo.propagate.realtime.RealtimeController`."""
+    """What the loop uses of :class:`jexo.propagate.realtime.RealtimeController`."""
 
-    def push(self, sample: dict[str, float], command) -> tuple[object, str]:
-        """Ingest one sample (log columns); return (latest Reference, status name)."""
+    command: object  # the therapist command (CommandArrays) the next push uses
+
+    def push(self, sample, t: float):
+        """Ingest one raw sample (15 values, SENSOR_FIELDS order) taken at time ``t`` [s];
+        return a Tick (``reference``, ``status`` name, ``stepped``, ``latency_s``)."""
         ...
 
 
@@ -97,16 +100,18 @@ class UdpServer:
             return None
         start = time.perf_counter()
         try:
-            reference, status = self.controller.push(message.as_columns(),
-                                                     self.session.command_arrays)
-            reply = _reference_message(reference, status, message, self._steps)
+            self.controller.command = self.session.command_arrays  # the latest change
+            tick = self.controller.push(np.asarray(message.values), message.sample_time_s)
+            stepped, status = bool(tick.stepped), tick.status
+            self._steps += stepped
+            reply = _reference_message(tick.reference, status, message, self._steps)
         except Exception:  # the loop must survive anything; the exo goes transparent
             logger.exception("controller failed on sample seq %d", message.seq)
-            status, reply = "error", _fallback_message(message, self._steps)
+            stepped, status = False, "error"
+            reply = _fallback_message(message, self._steps)
         latency_s = time.perf_counter() - start
-        self._steps += 1
-        self.metrics.stepped(latency_s, status)
-        reply = _with_timing(reply, latency_s)
+        self.metrics.handled(latency_s, status, stepped)
+        reply = replace(reply, server_time_ns=time.time_ns(), step_latency_s=latency_s)
         self.session.publish(reply, message.sample_time_s)
         return pack_reference(reply)
 
@@ -145,25 +150,21 @@ class UdpServer:
 
 
 def _reference_message(reference, status: str, message: SensorMessage,
-                       step_index: int) -> ReferenceMessage:
+                       steps: int) -> ReferenceMessage:
     def row(x) -> tuple[float, ...]:
         return tuple(np.asarray(x, np.float64).ravel().tolist())
 
     return ReferenceMessage(
         status=STATUS_CODES.get(status, STATUS_CODES["other"]), seq_answered=message.seq,
-        step_index=step_index % 2**32, client_time_ns=message.client_time_ns,
+        step_index=steps % 2**32, client_time_ns=message.client_time_ns,
         server_time_ns=0, step_latency_s=0.0,
         theta_d=row(reference.theta_d), dtheta_d=row(reference.dtheta_d),
         K=row(reference.K), D=row(reference.D),
         mu_f=row(reference.mu_f), sigma_f=row(reference.sigma_f))
 
 
-def _fallback_message(message: SensorMessage, step_index: int) -> ReferenceMessage:
+def _fallback_message(message: SensorMessage, steps: int) -> ReferenceMessage:
     zeros4, zeros12 = (0.0,) * len(names.JOINTS), (0.0,) * len(names.FEATURES)
-    return ReferenceMessage(STATUS_CODES["error"], message.seq, step_index % 2**32,
+    return ReferenceMessage(STATUS_CODES["error"], message.seq, steps % 2**32,
                             message.client_time_ns, 0, 0.0, zeros4, zeros4, zeros4, zeros4,
                             zeros12, zeros12)
-
-
-def _with_timing(reply: ReferenceMessage, latency_s: float) -> ReferenceMessage:
-    return replace(reply, server_time_ns=time.time_ns(), step_latency_s=latency_s)

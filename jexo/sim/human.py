@@ -2,12 +2,14 @@
 
 The wearer. Joint torques toward their own intended gait (the synthetic generator's hip and
 knee trajectories for their intent, :mod:`jexo.sim.plan`), compliant rather than rigid:
-``tau_h = Kp (q_int - q) + Kd (dq_int - dq) + g(q)``, where ``g`` is the gravity (and
-Coriolis) load on each joint from the segments below it (MuJoCo's ``qfrc_bias``): the wearer
-carries their own legs as a feedforward, and their PD gains are of the order of the human
-joint quasi-stiffness in walking (hip ~100-200 Nm/rad, knee ~100-150 Nm/rad at 0.1-1 m/s;
-e.g. Shamaei et al. 2013), comparable with the X2's K_S = 80 / 60 Nm/rad, so the
-exoskeleton's impedance visibly changes the motion.
+``tau_h = s (Kp (q_int - q) + Kd (dq_int - dq)) + [M(q) a_int]_joints + g(q)``: a feedforward
+of the intended motion (its joint accelerations ``a_int`` through the mass matrix, and ``g``
+the gravity and Coriolis load from MuJoCo's ``qfrc_bias``), as a wearer who knows their own
+legs would produce, plus a compliant feedback. Human joints are stiffer in stance than in swing
+(quasi-stiffness in stance of a few Nm/rad/kg, Shamaei et al. 2013, against a compliant
+swing), so the gains of a leg rise by the factor ``s`` from 1 (unloaded) to
+``stance_gain`` (foot plate loaded with ``full_load_n``). Swing gains are of the order of the
+X2's K_S = 80 / 60 Nm/rad, so the exoskeleton's impedance visibly changes the motion.
 
 The harness. A planar biped driven by joint PD has no balance strategy, and the paper's
 online test ran on a treadmill; treadmill rehabilitation supports the patient in a harness.
@@ -28,13 +30,15 @@ import jax.numpy as jnp
 
 @dataclasses.dataclass(frozen=True)
 class WearerConfig:
-    """PD gains of the virtual wearer per joint kind (hip, knee) and feedforward share."""
+    """PD gains of the virtual wearer (swing; stance multiplies them) and feedforward share."""
 
-    kp_hip: float = 150.0  # Nm/rad
+    kp_hip: float = 100.0  # Nm/rad
     kd_hip: float = 6.0  # Nm s/rad
-    kp_knee: float = 120.0  # Nm/rad
+    kp_knee: float = 80.0  # Nm/rad
     kd_knee: float = 4.0  # Nm s/rad
-    gravity_feedforward: float = 1.0  # share of the segments' gravity load carried
+    stance_gain: float = 4.0  # gain multiplier of a fully loaded leg
+    full_load_n: float = 300.0  # foot-plate load at which a leg counts as fully in stance
+    feedforward: float = 1.0  # share of the inverse-dynamics feedforward produced
 
     def gains(self):
         """(kp (4,), kd (4,)) in JOINTS order (hip_l, hip_r, knee_l, knee_r)."""
@@ -48,18 +52,24 @@ class HarnessConfig:
     """Body-weight support and the trolley springs (SI units)."""
 
     weight_support: float = 0.3  # share of the total weight carried by the harness
-    k_z: float = 4000.0  # N/m around the planned pelvis height
-    d_z: float = 600.0  # N s/m
+    k_z: float = 20000.0  # N/m around the planned pelvis height
+    d_z: float = 1500.0  # N s/m
     k_x: float = 3000.0  # N/m to the trolley
     d_x: float = 600.0  # N s/m
-    k_pitch: float = 1500.0  # Nm/rad to the planned trunk lean
-    d_pitch: float = 150.0  # Nm s/rad
+    k_pitch: float = 5000.0  # Nm/rad to the planned trunk lean
+    d_pitch: float = 300.0  # Nm s/rad
 
 
-def wearer_torque(q, dq, q_int, dq_int, bias, cfg: WearerConfig):
-    """The wearer's joint torques [Nm] (4,) toward the intended angles and velocities."""
+def wearer_torque(q, dq, q_int, dq_int, feedforward, foot_load, cfg: WearerConfig):
+    """The wearer's joint torques [Nm] (4,) toward the intended angles and velocities.
+
+    ``feedforward`` (4,) [Nm] is the inverse-dynamics torque of the intended acceleration
+    (inertial + gravity + Coriolis); ``foot_load`` (2,) [N] the foot-plate loads (l, r).
+    """
     kp, kd = cfg.gains()
-    return kp * (q_int - q) + kd * (dq_int - dq) + cfg.gravity_feedforward * bias
+    loaded = jnp.clip(foot_load / cfg.full_load_n, 0.0, 1.0)
+    scale = 1.0 + (cfg.stance_gain - 1.0) * jnp.concatenate([loaded, loaded])  # hips, knees
+    return scale * (kp * (q_int - q) + kd * (dq_int - dq)) + cfg.feedforward * feedforward
 
 
 def harness_force(root, droot, target, total_mass, cfg: HarnessConfig, gravity=9.81):

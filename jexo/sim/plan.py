@@ -2,9 +2,8 @@
 
 Everything here is numpy, run once before a sweep: the intended joint trajectories come from
 the synthetic gait generator (:func:`intent_from_synthetic`) or any (T, 4) array at 100 Hz;
-the harness path follows from them by forward kinematics (the pelvis height at which the
-lower foot meets the ground, the trolley at the belt speed); the command schedule gives one
-therapist command per controller update, so a scenario can change settings mid-walk.
+the harness path is the intended pelvis path (the trolley moves at the belt speed); the
+command schedule gives one therapist command per controller update, so a scenario can change settings mid-walk.
 """
 
 from __future__ import annotations
@@ -13,50 +12,50 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from jexo.data.kinematics import ankle_position
 from jexo.propagate.command import Command, CommandArrays, as_command_arrays
 from jexo.sim.anthropometry import Body
 from jexo.sim.rollout import PLAN_RATE_HZ, Condition, Plan, RolloutConfig
-from jexo.sim.terrain import surface_height
 from jexo.sim.x2_model import body_leaves, layout, load_mj_model
 
 ANKLE_LIMIT_RAD = 0.6  # x2.xml ankle range
 
 
-def make_plan(body: Body, q: np.ndarray, phase: np.ndarray, speed_m_s: np.ndarray,
-              trunk_rad: np.ndarray, terrain: np.ndarray) -> Plan:
-    """A :class:`Plan` from intended joint angles at 100 Hz.
+def make_plan(q: np.ndarray, phase: np.ndarray, pelvis_x: np.ndarray, pelvis_z: np.ndarray,
+              trunk_rad: np.ndarray) -> Plan:
+    """A :class:`Plan` from the wearer's intended motion at 100 Hz (P samples).
 
     Args:
-        body: the wearer.
         q: (P, 4) intended hip/knee angles [rad], JOINTS order.
-        phase: (P, 2) intended gait phase per leg [%].
-        speed_m_s: (P,) belt / walking speed.
-        trunk_rad: (P,) intended trunk lean.
-        terrain: (6, 5) terrain boxes.
+        phase: (P, 2) intended gait phase per leg [%] (NaN where unknown: read as 0).
+        pelvis_x, pelvis_z: (P,) intended hip-joint path in the world [m]: the harness
+            trolley follows x (its rate is the belt speed) and holds z.
+        trunk_rad: (P,) intended trunk lean [rad].
     """
     q = np.asarray(q, np.float64)
-    dq = np.gradient(q, 1.0 / PLAN_RATE_HZ, axis=0)
-    speed = np.broadcast_to(np.asarray(speed_m_s, np.float64), q.shape[:1])
-    trunk = np.broadcast_to(np.asarray(trunk_rad, np.float64), q.shape[:1])
-    trolley = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))
-                              / PLAN_RATE_HZ])
-    height = pelvis_height(body, q, trunk, trolley, terrain)
-    harness = np.stack([trolley, height, trunk, speed], axis=1)
-    return Plan(*(np.asarray(a, np.float32) for a in (q, dq, harness, phase)))
+    dt = 1.0 / PLAN_RATE_HZ
+    dq = np.gradient(q, dt, axis=0)
+    ddq = np.gradient(dq, dt, axis=0)
+    speed = np.gradient(np.asarray(pelvis_x, np.float64), dt)
+    harness = np.stack([pelvis_x, pelvis_z, trunk_rad, speed], axis=1)
+    phase = np.nan_to_num(np.asarray(phase, np.float64))
+    return Plan(*(np.asarray(a, np.float32) for a in (q, dq, ddq, harness, phase)))
 
 
-def pelvis_height(body: Body, q, trunk, x, terrain) -> np.ndarray:
-    """Hip height [m] at which the lower ankle is one ankle height above the ground."""
-    xs, zs = [], []
-    for hip, knee in ((q[:, 0], q[:, 2]), (q[:, 1], q[:, 3])):
-        ax, az = ankle_position(hip, knee, trunk, body.thigh_m, body.shank_m)
-        xs.append(ax)
-        zs.append(az)
-    lower = np.argmin(np.stack(zs), axis=0)
-    ankle_x = np.choose(lower, xs)
-    ground = surface_height(terrain, x + ankle_x)
-    return ground - np.minimum(zs[0], zs[1]) + body.ankle_height_m
+def intent_plan(subject, segments: Sequence, seed: int = 0) -> tuple[Body, Plan]:
+    """The wearer's body and plan for ``segments`` from the synthetic gait generator.
+
+    ``subject`` is a :class:`jexo.data.synthetic.subjects.Subject`, ``segments`` a list of
+    :class:`jexo.data.synthetic.terrain.Segment` (speed, terrain, and the intent's step
+    length / clearance / step velocity, if set).
+    """
+    from jexo.data.synthetic.intent import intended_gait
+    from jexo.names import JOINTS
+
+    gait = intended_gait(subject, list(segments), rate_hz=PLAN_RATE_HZ, seed=seed)
+    q = np.stack([gait[j] for j in JOINTS], axis=1)
+    phase = np.stack([gait["phase_l"], gait["phase_r"]], axis=1)
+    plan = make_plan(q, phase, gait["pelvis_x"], gait["pelvis_z"], gait["trunk"])
+    return Body.from_subject(subject), plan
 
 
 def initial_qpos(body: Body, plan: Plan) -> np.ndarray:

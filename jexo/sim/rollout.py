@@ -36,6 +36,7 @@ from jexo import names
 from jexo.data.channels import compute_channels
 from jexo.propagate.command import CommandArrays
 from jexo.propagate.impedance import SafetyLimits, impedance_torque
+from jexo.propagate.step import Reference
 from jexo.sim import metrics
 from jexo.sim.human import HarnessConfig, WearerConfig, harness_force, wearer_torque
 from jexo.sim.terrain import apply_terrain
@@ -76,6 +77,7 @@ class Plan(NamedTuple):
 
     q: jax.Array  # (P, 4) intended joint angles [rad], JOINTS order
     dq: jax.Array  # (P, 4) intended joint velocities [rad/s]
+    ddq: jax.Array  # (P, 4) intended joint accelerations [rad/s^2]
     harness: jax.Array  # (P, 4) trolley x [m], pelvis height [m], trunk lean [rad], belt [m/s]
     phase: jax.Array  # (P, 2) intended gait phase per leg [% of the cycle]
 
@@ -160,8 +162,9 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
     m = apply_terrain(apply_body(model, cond.body), cond.terrain)
     dtype = m.body_mass.dtype
     d = mjx.make_data(m, impl=cfg.impl)
+    # No separate mjx.forward (a second compile of the pipeline): the first tick reads zero
+    # sensors (the exo is transparent then anyway) and every later tick the last substep's.
     d = d.replace(qpos=cond.qpos0.astype(dtype))
-    d = mjx.forward(m, d)
     jq, jd = lay.joint_qpos, lay.joint_dof
     tick_us = int(round(cfg.tick_s * 1e6))
     key = jax.random.wrap_key_data(cond.key)
@@ -176,7 +179,10 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         tau_int = impedance_torque(theta, dtheta, ref.theta_d, ref.dtheta_d, ref.K, ref.D,
                                    cfg.limits)
         q_int, dq_int = _interp(cond.plan.q, t), _interp(cond.plan.dq, t)
-        human = wearer_torque(q, dq, q_int, dq_int, d.qfrc_bias[jd], cfg.wearer)
+        accel = jnp.zeros(m.nv, dtype).at[jd].set(_interp(cond.plan.ddq, t))
+        feedforward = mjx.mul_m(m, d, accel)[jd] + d.qfrc_bias[jd]
+        human = wearer_torque(q, dq, q_int, dq_int, feedforward,
+                              d.sensordata[lay.sensor_foot_load], cfg.wearer)
         exo = -tau_int + cfg.friction_compensation * _friction(dq)
         root = jnp.stack([d.xpos[lay.body["pelvis"], 0], d.xpos[lay.body["pelvis"], 2],
                           d.qpos[lay.root_qpos[2]]])
@@ -238,9 +244,8 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         return carry, out if cfg.record else None
 
     zeros4 = jnp.zeros(4, dtype)
-    ref0 = controller(params, jnp.zeros((names.WINDOW_LENGTH, n_ch), dtype),
-                      jax.tree.map(lambda x: x[0], cond.command), key)
-    ref0 = jax.tree.map(jnp.zeros_like, ref0)._replace(theta_d=d.qpos[jq], dtheta_d=zeros4)
+    zeros12 = jnp.zeros(len(names.FEATURES), dtype)
+    ref0 = Reference(zeros12, zeros12, d.qpos[jq], zeros4, zeros4, zeros4)
     sample0, _ = _sample(d, lay, zeros4)
     window0 = jnp.zeros((names.WINDOW_LENGTH, n_ch), dtype)
     carry = (d, window0, jnp.zeros((), jnp.int32), sample0, ref0, jnp.zeros((), bool),

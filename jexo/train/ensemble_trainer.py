@@ -19,6 +19,7 @@ when every net has stopped or the epoch budget is spent; the result is ``best_pa
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
@@ -221,12 +222,17 @@ def shuffled_member_batches(sample_mask: np.ndarray, batch_size: int, key: jax.A
         ``order (steps, M, batch_size)`` int32 indices and ``count (M,)``: positions
         ``step * batch_size + j >= count[m]`` are padding (weight 0) for member m.
     """
-    mask = jnp.asarray(sample_mask)
-    m, n = mask.shape
     counts = np.asarray(sample_mask).sum(axis=1)
     steps = max(1, -(-int(counts.max()) // batch_size))
     if max_steps is not None:
         steps = min(steps, max_steps)
+    order = _shuffled_order(jnp.asarray(sample_mask), key, steps, batch_size)
+    return order, jnp.minimum(jnp.asarray(counts, jnp.int32), steps * batch_size)
+
+
+@partial(jax.jit, static_argnums=(2, 3))
+def _shuffled_order(mask: jax.Array, key: jax.Array, steps: int, batch_size: int) -> jax.Array:
+    m, n = mask.shape
     # Random keys in [0, 1) for the member's samples, 2 for the others: sorting puts the
     # member's samples first, in random order.
     u = jax.random.uniform(key, (m, n))
@@ -234,6 +240,4 @@ def shuffled_member_batches(sample_mask: np.ndarray, batch_size: int, key: jax.A
     total = steps * batch_size
     if total > n:
         order = jnp.tile(order, (1, -(-total // n)))
-    order = order[:, :total].reshape(m, steps, batch_size).transpose(1, 0, 2)
-    count = jnp.minimum(jnp.asarray(counts, jnp.int32), total)
-    return order, count
+    return order[:, :total].reshape(m, steps, batch_size).transpose(1, 0, 2)

@@ -44,7 +44,7 @@ PAPER = {
                 "step_clearance": 0.027},
     "cpm_r2": 0.68,
 }
-CHUNK = 256  # windows per jitted call
+CHUNK = 128  # windows per jitted call
 
 
 def _controller(model) -> tuple[ControllerParams, ArtefactMeta | None]:
@@ -56,10 +56,20 @@ def _controller(model) -> tuple[ControllerParams, ArtefactMeta | None]:
     return params, meta
 
 
-def _chunked(fn, *arrays):
-    """Apply a jitted batched ``fn`` chunk by chunk along axis 0; concatenate the outputs."""
-    outs = [fn(*(a[i:i + CHUNK] for a in arrays)) for i in range(0, len(arrays[0]), CHUNK)]
-    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
+def _one_window(params: ControllerParams, window, true_features, key, step_cfg: StepConfig):
+    mu_f, sigma_f = feature_gaussian(params, window, step_cfg)
+    ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
+    mean, std = propagate_monte_carlo(ensemble, mu_f, sigma_f, key, step_cfg.n_samples)
+    cpm_true = jnp.mean(ensemble(true_features[None]), axis=(0, 2))
+    return {"mu_f": mu_f, "sigma_f": sigma_f, "cpm_true": cpm_true, "mean": mean, "std": std}
+
+
+# params are an argument (not closed over), and chunks are padded to CHUNK windows, so one
+# compilation serves every call with the same architecture and step config.
+@partial(jax.jit, static_argnames="step_cfg")
+def _predict_chunk(params, windows, features, keys, step_cfg: StepConfig):
+    one = partial(_one_window, step_cfg=step_cfg)
+    return jax.vmap(one, in_axes=(None, 0, 0, 0))(params, windows, features, keys)
 
 
 def predict(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
@@ -67,19 +77,18 @@ def predict(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
     """Everything evaluation needs, per window (physical units).
 
     Returns ``mu_f, sigma_f (n, 12)`` (FEM Gaussian), ``cpm_true (n, 8)`` (CPM ensemble mean
-    on the true features) and ``mean, std (n, 8)`` (full chain, Monte-Carlo).
+    on the true features) and ``mean, std (n, 8)`` (full chain, Monte-Carlo with
+    ``step_cfg.n_samples`` samples; the std is the one that sets K and D).
     """
-
-    def one(window, true_features, k):
-        mu_f, sigma_f = feature_gaussian(params, window, step_cfg)
-        ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
-        mean, std = propagate_monte_carlo(ensemble, mu_f, sigma_f, k, step_cfg.n_samples)
-        cpm_true = jnp.mean(ensemble(true_features[None]), axis=(0, 2))
-        return {"mu_f": mu_f, "sigma_f": sigma_f, "cpm_true": cpm_true, "mean": mean,
-                "std": std}
-
-    keys = jax.random.split(key, len(windows))
-    return _chunked(jax.jit(jax.vmap(one)), jnp.asarray(windows), jnp.asarray(features), keys)
+    n = len(windows)
+    pad = (-n) % CHUNK
+    windows = np.concatenate([windows, np.repeat(windows[:1], pad, axis=0)])
+    features = np.concatenate([features, np.repeat(features[:1], pad, axis=0)])
+    keys = jax.random.split(key, n + pad)
+    outs = [_predict_chunk(params, windows[i:i + CHUNK], features[i:i + CHUNK],
+                           keys[i:i + CHUNK], step_cfg=step_cfg)
+            for i in range(0, n + pad, CHUNK)]
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
 
 
 def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int | None = 4000,

@@ -34,15 +34,13 @@ from jexo.models.ensemble import cpm_ensemble_init, fem_ensemble_init
 from jexo.models.fem import fem_apply
 from jexo.models.normalization import fit_channel_normalizer, fit_range_scaler
 from jexo.names import FEATURES, OUTPUTS
-from jexo.propagate.montecarlo import propagate_monte_carlo
-from jexo.propagate.step import StepConfig, cpm_ensemble_physical, feature_gaussian
+from jexo.propagate.step import StepConfig
 from jexo.train.augment import interpolate_pairs
 from jexo.train.config import OptimConfig, TrainConfig
 from jexo.train.ensemble_trainer import make_ensemble_trainer
+from jexo.train.evaluate import predict
 from jexo.train.subsets import member_sample_mask, member_subjects, split_subjects
 from jexo.x2_constants import D_S, K_S
-
-SIGMA_MAX_CHUNK = 128  # validation windows per sigma_max call
 
 
 def _train_stage(name: str, apply_fn, params, optim: OptimConfig, x, y, sample_mask,
@@ -98,31 +96,26 @@ def _train_stage(name: str, apply_fn, params, optim: OptimConfig, x, y, sample_m
     return state.best_params, summary
 
 
+def _init(init_fn, key, cfg, members: int, heads: int):
+    """A stacked ensemble init, jitted (one compilation instead of many eager ops)."""
+    return jax.jit(init_fn, static_argnums=(1, 2, 3))(key, cfg, members, heads)
+
+
 def _subsample(rows: np.ndarray, limit: int | None, key: jax.Array) -> np.ndarray:
     if limit is None or len(rows) <= limit:
         return rows
     return np.sort(np.asarray(jax.random.choice(key, rows, (limit,), replace=False)))
 
 
-def predictive_sigma_max(params: ControllerParams, windows: np.ndarray, config: TrainConfig,
-                         key: jax.Array) -> np.ndarray:
+def predictive_sigma_max(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
+                         config: TrainConfig, key: jax.Array) -> np.ndarray:
     """Largest predictive output std (8,) over ``windows``, as the controller computes it.
 
     Each window: FEM Gaussian -> ``config.sigma_max_samples`` Monte-Carlo feature samples
-    through all CPMs -> pooled std per output (the same path as ``jexo.propagate.step``).
+    through all CPMs -> pooled std per output (the path of ``jexo.propagate.step``).
     """
     step_cfg = StepConfig(n_samples=config.sigma_max_samples, fem=config.fem, cpm=config.cpm)
-
-    def window_std(window, k):
-        mu_f, sigma_f = feature_gaussian(params, window, step_cfg)
-        ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
-        return propagate_monte_carlo(ensemble, mu_f, sigma_f, k, step_cfg.n_samples)[1]
-
-    batched = jax.jit(jax.vmap(window_std))
-    keys = jax.random.split(key, len(windows))
-    stds = [batched(jnp.asarray(windows[i:i + SIGMA_MAX_CHUNK]), keys[i:i + SIGMA_MAX_CHUNK])
-            for i in range(0, len(windows), SIGMA_MAX_CHUNK)]
-    return np.max(np.concatenate([np.asarray(s) for s in stds]), axis=0)
+    return np.max(predict(params, windows, features, step_cfg, key)["std"], axis=0)
 
 
 def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = True,
@@ -166,7 +159,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
     try:
         fem, fem_summary = _train_stage(
             "FEM", partial(fem_apply, cfg=config.fem),
-            fem_ensemble_init(next(keys), config.fem, config.members, len(FEATURES)),
+            _init(fem_ensemble_init, next(keys), config.fem, config.members, len(FEATURES)),
             config.fem_optim, norm_windows(train_rows), norm_features(train_rows), sample_mask,
             norm_windows(val_rows), norm_features(val_rows), next(keys),
             progress=progress, log=log, log_file=log_file)
@@ -178,7 +171,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         aug_mask = sample_mask[:, aug.anchor] & sample_mask[:, aug.partner]
         cpm, cpm_summary = _train_stage(
             "CPM", partial(cpm_apply, cfg=config.cpm),
-            cpm_ensemble_init(next(keys), config.cpm, config.members, len(OUTPUTS)),
+            _init(cpm_ensemble_init, next(keys), config.cpm, config.members, len(OUTPUTS)),
             config.cpm_optim, np.concatenate([cpm_x, aug.features]),
             np.concatenate([cpm_y, aug.kinematics]),
             np.concatenate([sample_mask, aug_mask], axis=1),
@@ -194,7 +187,8 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         fem=fem, cpm=cpm, channel_norm=channel_norm, feature_scale=feature_scale,
         output_scale=output_scale, sigma_max=jnp.ones(len(OUTPUTS), jnp.float32),
         k_s=jnp.asarray(K_S, jnp.float32), d_s=jnp.asarray(D_S, jnp.float32))
-    sigma_max = predictive_sigma_max(params, dataset.windows[val_rows], config, next(keys))
+    sigma_max = predictive_sigma_max(params, dataset.windows[val_rows],
+                                     dataset.features[val_rows], config, next(keys))
     params = params._replace(sigma_max=jnp.asarray(sigma_max, jnp.float32))
 
     split = {

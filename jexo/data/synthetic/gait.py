@@ -21,8 +21,10 @@ from jexo.data.synthetic.foot import ankle_offset, stance_pitch
 from jexo.data.synthetic.plan import Plan
 from jexo.data.synthetic.subjects import Subject
 
-REACH = 0.9995  # fraction of the straight leg the pelvis may use (knee >= ~2.5 deg)
-LATE_SWING = 0.88  # stride fraction from which the swing leg bounds the hip height
+REACH = 0.9998  # fraction of the straight leg the hip may use
+IK_SMOOTHING_M = 0.0015  # width of the soft saturation of the leg length in IK
+SWING_ALLOWANCE_M = 0.5  # how far a swinging leg's reach limit opens mid-swing
+RELEASE = 0.92  # stance fraction from which a leg's reach limit starts to open
 TRUNK_SWAY_RAD = np.radians(1.2)  # trunk pitch oscillation, twice per stride
 
 
@@ -104,11 +106,14 @@ def solve_lift(plan: Plan, subject: Subject, samples: int = 48, iterations: int 
     other_phase = (t - plan.strike[other]) / plan.stride_time[other]
     _, oz, _, _ = stance_ankle(plan, subject, other, np.minimum(other_phase, plan.stance[other]))
     ii, jj = np.broadcast_to(i[:, None], t.shape), np.broadcast_to(i[:, None] + 2, t.shape)
+    _, base = swing_ankle(plan, subject, ii, jj, phase, np.zeros(t.shape))
+    swing = (phase - stance[:, None]) / (1 - stance[:, None])
+    bump = _bump(swing, plan.swing_peak[ii])
+    rel = base - oz
     target = plan.clearance[i]
     for _ in range(iterations):
         mid = 0.5 * (lo[i] + hi[i])
-        _, z = swing_ankle(plan, subject, ii, jj, phase, mid[:, None])
-        high = (z - oz).max(axis=1) > target
+        high = (rel + mid[:, None] * bump).max(axis=1) > target
         hi[i] = np.where(high, mid, hi[i])
         lo[i] = np.where(high, lo[i], mid)
     return 0.5 * (lo + hi)
@@ -165,16 +170,18 @@ def pelvis_z(plan: Plan, subject: Subject, xp, ankles, states) -> np.ndarray:
         heights.append(az + np.sqrt(np.maximum(d * d - dx * dx, 1e-4)))
         weights.append(np.where(st["stance"], np.sin(np.pi * progress) ** 2 + 1e-9, 0.0))
         reach = REACH * (subject.thigh_length_m + subject.shank_length_m)
-        # A leg limits the hip in stance; in late swing the limit closes in smoothly so the
-        # hip is low enough when the foot lands.
-        to_land = np.clip((1.0 - st["phase"]) / (1.0 - LATE_SWING), 0.0, 10.0)
-        allowance = np.where(st["stance"], 0.0, 0.5 * to_land**2)
+        # A leg limits the hip in stance; the limit opens smoothly from just before toe-off
+        # (the foot may leave a little early) and closes again before landing, so the hip
+        # is low enough when the foot lands.
+        free_from = RELEASE * plan.stance[st["step"]]
+        free = np.clip((st["phase"] - free_from) / (1.0 - free_from), 0.0, 1.0)
+        allowance = SWING_ALLOWANCE_M * np.sin(np.pi * free) ** 2
         caps.append(az + np.sqrt(np.maximum(reach * reach - dx * dx, 1e-4)) + allowance)
     w = np.stack(weights)
     z = (np.stack(heights) * w).sum(0) / w.sum(0)
-    # Soft minimum with the legs' reach (5 mm smoothing) so the hip stays reachable.
+    # Soft minimum with the legs' reach (1.5 mm smoothing) so the hip stays reachable.
     m = np.minimum(np.minimum(caps[0], caps[1]), z)
-    tau = 0.005
+    tau = 0.0015
     return m - tau * np.log(np.exp((m - z) / tau) + np.exp((m - caps[0]) / tau)
                             + np.exp((m - caps[1]) / tau))
 
@@ -183,7 +190,12 @@ def leg_ik(subject: Subject, hip_x, hip_z, ankle_x, ankle_z):
     """Absolute thigh angle (from the downward vertical, forward +) and knee flexion."""
     a, b = subject.thigh_length_m, subject.shank_length_m
     rx, rz = ankle_x - hip_x, ankle_z - hip_z
-    d = np.clip(np.hypot(rx, rz), abs(a - b) + 1e-6, (a + b) * (1 - 1e-9))
+    # Soft saturation short of full extension: a knee never snaps straight (IK is singular
+    # there), it approaches ~3 deg smoothly; the foot then falls short by millimetres.
+    d_max = (a + b) * REACH
+    d = np.hypot(rx, rz)
+    d = d_max - IK_SMOOTHING_M * np.logaddexp(0.0, (d_max - d) / IK_SMOOTHING_M)
+    d = np.clip(d, abs(a - b) + 1e-6, d_max)
     knee = np.pi - np.arccos(np.clip((a * a + b * b - d * d) / (2 * a * b), -1, 1))
     thigh = np.arctan2(rx, -rz) + np.arccos(np.clip((a * a + d * d - b * b) / (2 * a * d), -1,
                                                     1))
@@ -216,5 +228,5 @@ def joint_angles(plan: Plan, subject: Subject, t: np.ndarray, lift: np.ndarray) 
         out[f"knee_{side}"] = knee
         out[f"ankle_x_{side}"], out[f"ankle_z_{side}"] = ankles[leg]
         out[f"contact_{side}"] = states[leg]["stance"]
-        out[f"phase_{side}"] = states[leg]["phase"]
+        out[f"stride_fraction_{side}"] = states[leg]["phase"]
     return out

@@ -71,7 +71,7 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
         stride_time = 2.0 * STRIDE_OVER_STEPS * length / speed
     # Cadence-equivalent speed: what the timing says, whatever set it.
     rel = min(2.0 * STRIDE_OVER_STEPS * length / stride_time / NORMAL_SPEED_M_S, 1.2)
-    stance = 0.60 + 0.12 * math.exp(-rel * NORMAL_SPEED_M_S / 0.4)
+    stance = 0.615 + 0.11 * math.exp(-rel * NORMAL_SPEED_M_S / 0.4)
     incline = terrain.incline_deg if terrain.kind == "ramp" else 0.0
     up, down = max(incline, 0.0), max(-incline, 0.0)
     clearance = segment.clearance_m or subject.clearance_m * (0.45 + 0.55 * rel)
@@ -83,15 +83,15 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
         strike_pitch=math.radians(6.0 + 16.0 * rel ** 0.7 - 0.8 * down + 0.5 * up),
         toe_off_pitch=math.radians(15.0 + 37.0 * rel ** 0.7 + 0.5 * up),
         foot_flat=0.12 - 0.03 * rel + 0.004 * down,
-        heel_off=0.8 * stance,
+        heel_off=(0.8 - 0.02 * up) * stance,
         knee_contact=math.radians(2.0 + 2.0 * rel + 0.8 * up + 0.3 * down),
         knee_loading=math.radians(5.0 + 13.0 * rel + 0.5 * up + 1.5 * down),
         knee_midstance=math.radians(3.0 + 0.5 * up + 1.0 * down),
         knee_late=math.radians(12.0 + 23.0 * rel + 1.0 * down),
         lean=math.radians(2.0 * rel + 0.5 * up - 0.2 * down),
         swing_peak=0.3,
-        swing_x_lag=0.10,
-        swing_x_lag_peak=0.7,
+        swing_x_lag=0.08,
+        swing_x_lag_peak=0.65,
         pelvis_lead=0.48,
         speed_modulation=0.10 * rel,
     )
@@ -111,7 +111,8 @@ def _stairs(subject: Subject, segment: Segment) -> StepNorms:
             clearance=riser + lift, strike_pitch=math.radians(-2.0),
             toe_off_pitch=math.radians(28.0), foot_flat=0.06, heel_off=0.45,
             knee_contact=math.radians(50.0 + 60.0 * (riser - 0.15) / size),
-            knee_loading=math.radians(35.0), knee_midstance=math.radians(8.0),
+            knee_loading=math.radians(53.0 + 60.0 * (riser - 0.15) / size),
+            knee_midstance=math.radians(8.0),
             knee_late=math.radians(40.0), lean=math.radians(6.0),
             swing_peak=0.45, swing_x_lag=0.25, swing_x_lag_peak=0.4, pelvis_lead=0.30, speed_modulation=0.0)
     return StepNorms(

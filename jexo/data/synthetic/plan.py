@@ -99,11 +99,20 @@ def plan_steps(subject: Subject, segments: list[Segment], rng: np.random.Generat
         t += step_time * (1.0 + 0.25 * subject.asymmetry * side)
         leg = 1 - leg
     cols = {f: np.array([r[f] for r in rows]) for f in _NORM_FIELDS}
+    # The stance leg prepares the next step: it lowers the body for a step down (stairs
+    # descent) and extends for a step up, so its late-stance knee follows the next step.
+    for f in ("knee_midstance", "knee_late"):
+        cols[f][:-1] = cols[f][1:]
     strike = np.array(times)
     segment = np.array(seg_index)
     stride_time = np.empty_like(strike)
     stride_time[:-2] = strike[2:] - strike[:-2]
     stride_time[-2:] = stride_time[-3]
+    # Never a flight phase: a foot stays down until after the other one has landed, also
+    # where the stride shortens at a change of speed (at least 5 % double support).
+    step_time = np.r_[np.diff(strike), strike[-1] - strike[-2]]
+    cols["stance"] = np.clip(np.maximum(cols["stance"], step_time / stride_time + 0.05), 0, 0.85)
+    cols["heel_off"] = np.minimum(cols["heel_off"], cols["stance"] - 0.05)
     slope = np.array([segments[k].terrain.slope_rad for k in segment])
     x, z = _place_footholds(subject, segments, segment, strike, stride_time, slope, cols)
     return Plan(leg=np.array(legs), strike=strike, segment=segment, x=x, z=z, slope=slope,

@@ -1,0 +1,193 @@
+"""Benchmark results: timing summaries, the machine they came from, tables and JSON.
+
+A results document (what ``--json FILE`` writes) is one JSON object:
+
+    schema       "jexo-bench/1"
+    kind         "latency" | "throughput"
+    created      ISO-8601 UTC time
+    machine      {cpu, cores, flags (avx512f, avx512_bf16, amx_bf16, ...), gpu, platform,
+                  load_before, load_after (1-minute load averages; others share the CPUs)}
+    versions     {python, jax, jaxlib, numpy, jexo, and tensorflow / onnxruntime if present}
+    config       the run's settings (impls, h, n, repeats, rounds, quick)
+    results[]    one row per measurement:
+                   impl        "reference" | "xla" | "kernel" | "tflite" | "onnxruntime" | ...
+                   what        "step" | "stage:fem" | "stage:sampling" | "stage:cpm" |
+                               "stage:impedance" | "batch"
+                   mode        "mc" | "sigma"
+                   h, n        LSTM units, Monte-Carlo samples (n = sigma points in "sigma")
+                   batch       windows per call (1 for single steps)
+                   median_ms, p50_ms, p90_ms, p99_ms, max_ms, min_ms, mean_ms  per call
+                   best_median_ms  lowest median over the rounds (robust to a noisy machine)
+                   samples     timed calls in all
+                   compile_s   first call (trace + compile), where measured
+                   gflops      GFLOP/s at the median, where the FLOPs are known
+                   steps_per_s batch / median (throughput rows)
+    ratios[]     {impl, baseline, h, n, mode, median_ratio, p99_ratio, best_median_ratio}:
+                 baseline time / jexo time, same run, same machine (> 1: jexo is faster).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import pathlib
+import platform
+from collections.abc import Sequence
+from importlib import metadata
+
+import numpy as np
+
+SCHEMA = "jexo-bench/1"
+CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "avx512_fp16", "amx_bf16", "amx_tile")
+
+
+def summarize(seconds_per_round: Sequence[Sequence[float]]) -> dict[str, float]:
+    """Percentiles in ms over all timed calls of all rounds, plus the best round's median."""
+    rounds = [np.asarray(r, dtype=np.float64) * 1e3 for r in seconds_per_round if len(r)]
+    ms = np.concatenate(rounds)
+    return {
+        "median_ms": float(np.median(ms)),
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p90_ms": float(np.percentile(ms, 90)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "min_ms": float(ms.min()),
+        "mean_ms": float(ms.mean()),
+        "best_median_ms": float(min(np.median(r) for r in rounds)),
+        "samples": int(ms.size),
+    }
+
+
+def load_average() -> float | None:
+    """The 1-minute load average (the benchmark shares its cores with others)."""
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return None
+
+
+def _cpu_model_and_flags() -> tuple[str, list[str]]:
+    model, flags = platform.processor() or platform.machine(), []
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model in ("", platform.machine()):
+                model = value.strip()
+            elif key.strip() == "flags" and not flags:
+                flags = value.split()
+    except OSError:
+        pass
+    return model, [f for f in CPU_FLAGS if f in flags]
+
+
+def machine_info() -> dict:
+    """CPU model, usable cores, SIMD/AMX flags, accelerator, platform."""
+    import jax
+
+    model, flags = _cpu_model_and_flags()
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count()
+    devices = jax.devices()
+    gpu = [d.device_kind for d in devices if d.platform != "cpu"]
+    return {
+        "cpu": model,
+        "cores": cores,
+        "flags": flags,
+        "gpu": gpu[0] if gpu else None,
+        "gpus": len(gpu),
+        "backend": jax.default_backend(),
+        "platform": platform.platform(),
+    }
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages that shape the numbers."""
+    out = {"python": platform.python_version()}
+    for name in ("jexo", "jax", "jaxlib", "numpy", "tensorflow", "tensorflow-cpu",
+                 "onnxruntime", "tf2onnx"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def new_document(kind: str, config: dict) -> dict:
+    """An empty results document with the machine, versions and config filled in."""
+    return {
+        "schema": SCHEMA,
+        "kind": kind,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": {**machine_info(), "load_before": load_average()},
+        "versions": versions(),
+        "config": config,
+        "results": [],
+        "ratios": [],
+    }
+
+
+def add_ratios(doc: dict, baselines: Sequence[str]) -> None:
+    """Append baseline/jexo ratio rows for every jexo step row that has a baseline twin."""
+    rows = [r for r in doc["results"] if r["what"] == "step"]
+    for base in rows:
+        if base["impl"] not in baselines:
+            continue
+        for row in rows:
+            same = all(row[k] == base[k] for k in ("h", "n", "mode", "batch"))
+            if not same or row["impl"] in baselines:
+                continue
+            doc["ratios"].append({
+                "impl": row["impl"], "baseline": base["impl"], "h": row["h"], "n": row["n"],
+                "mode": row["mode"],
+                "median_ratio": base["median_ms"] / row["median_ms"],
+                "p99_ratio": base["p99_ms"] / row["p99_ms"],
+                "best_median_ratio": base["best_median_ms"] / row["best_median_ms"],
+            })
+
+
+def format_table(doc: dict) -> str:
+    """The document as aligned text: header (machine, versions), results, ratios."""
+    m = doc["machine"]
+    head = [
+        f"jexo bench {doc['kind']}  {doc['created']}",
+        f"machine: {m['cpu']}, {m['cores']} cores, flags {' '.join(m['flags']) or '-'}, "
+        f"gpu {m['gpu'] or '-'}, backend {m['backend']}, "
+        f"load {m.get('load_before')} -> {m.get('load_after')}",
+        "versions: " + ", ".join(f"{k} {v}" for k, v in doc["versions"].items()),
+        "config: " + ", ".join(f"{k}={v}" for k, v in doc["config"].items()),
+        "",
+    ]
+    cols = ("impl", "what", "mode", "h", "n", "batch", "median_ms", "p90_ms", "p99_ms",
+            "max_ms", "best_median_ms", "compile_s", "gflops", "steps_per_s")
+    lines = [_row(cols, {c: c for c in cols})]
+    lines += [_row(cols, r) for r in doc["results"]]
+    if doc["ratios"]:
+        lines += ["", "speed-up (baseline time / jexo time, same run):"]
+        rcols = ("impl", "baseline", "mode", "h", "n", "median_ratio", "p99_ratio",
+                 "best_median_ratio")
+        lines += [_row(rcols, {c: c for c in rcols})]
+        lines += [_row(rcols, r) for r in doc["ratios"]]
+    return "\n".join(head + lines)
+
+
+def _row(cols: Sequence[str], row: dict) -> str:
+    cells = []
+    for c in cols:
+        v = row.get(c)
+        if v is None:
+            text = "-"
+        elif isinstance(v, float):
+            text = f"{v:.0f}" if abs(v) >= 1e4 else f"{v:.3f}" if abs(v) < 100 else f"{v:.1f}"
+        else:
+            text = str(v)
+        cells.append(f"{text:>{max(len(c), 8) if c not in ('impl', 'what') else 16}}")
+    return " ".join(cells)
+
+
+def write_json(doc: dict, path: str | os.PathLike) -> None:
+    """Write the document (with the load after the run) as indented JSON."""
+    doc["machine"]["load_after"] = load_average()
+    pathlib.Path(path).write_text(json.dumps(doc, indent=2) + "\n")

@@ -1,0 +1,65 @@
+"""Batched throughput: ``vmap(step)`` over B windows (commands, keys) in one jitted call.
+
+``jexo.models.fused`` routes the vmapped FEM to its batched layout (the recurrence as one
+(nets, B, H) x (nets, H, 4H) matmul per step), so B windows cost far less than B steps.
+Rows report the per-call latency percentiles and ``steps_per_s`` = B / median.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jexo.bench import report
+from jexo.bench.latency import Timing, bench_inputs, step_config, time_calls, traced_with
+from jexo.models import fused
+from jexo.models.cpm import CPMConfig
+from jexo.models.fem import FEMConfig
+from jexo.models.flops import model_cost
+from jexo.propagate import step as step_module
+from jexo.propagate.command import stack_commands
+
+
+def batched_controller_step(impl: str, n: int, h: int = 32) -> Callable:
+    """``step`` vmapped over windows (B, 30, 15), commands and keys (B,), jitted."""
+    config = step_config(impl, n, "mc", h)
+    fn = jax.vmap(partial(step_module.step, config=config), in_axes=(None, 0, 0, 0))
+    return jax.jit(traced_with(impl, fn))
+
+
+def batch_inputs(h: int, batch: int):
+    """Params, B slightly different windows, B neutral commands, B keys."""
+    params, window, command, key = bench_inputs(h)
+    noise = np.random.default_rng(0).normal(0.0, 0.01, (batch, *window.shape))
+    windows = window[None] + jnp.asarray(noise, window.dtype)
+    return params, windows, stack_commands([command] * batch), jax.random.split(key, batch)
+
+
+def measure_batch(impl: str, h: int, n: int, batch: int, timing: Timing) -> dict:
+    """One throughput row: B steps per call."""
+    args = batch_inputs(h, batch)
+    rounds, first = time_calls(batched_controller_step(impl, n, h), args, timing)
+    row = {"impl": impl, "what": "batch", "mode": "mc", "h": h, "n": n, "batch": batch,
+           **report.summarize(rounds), "compile_s": first}
+    flops = batch * model_cost(FEMConfig(hidden=h), CPMConfig(), n_samples=n).flops
+    row["gflops"] = flops / (row["median_ms"] * 1e-3) / 1e9
+    row["steps_per_s"] = batch / (row["median_ms"] * 1e-3)
+    return row
+
+
+def run_throughput(impls: Sequence[str], batches: Sequence[int], *, h: int = 32, n: int = 256,
+                   timing: Timing, progress: Callable[[str], None] = lambda _: None) -> dict:
+    """The throughput document: one row per (impl, B)."""
+    impls = [fused.resolve_impl(i) if i == "auto" else i for i in impls]
+    doc = report.new_document("throughput", {
+        "impls": list(impls), "h": h, "n": n, "batches": list(batches),
+        "repeats": timing.repeats, "rounds": timing.rounds})
+    for impl in impls:
+        for batch in batches:
+            progress(f"batch {impl} B={batch}")
+            doc["results"].append(measure_batch(impl, h, n, batch, timing))
+    return doc

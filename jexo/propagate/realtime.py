@@ -1,0 +1,323 @@
+"""The real-time loop as a pure function (DESIGN.md note 5), and a thin Python wrapper.
+
+The X2 streams one sensor sample every ~3 ms (333 Hz, jittery, sometimes dropped or NaN);
+the controller wants the last 300 ms at 100 Hz. :func:`serve_step` ingests ONE raw sample:
+
+1. check it (finite, within plausible bounds, time moving forward); a bad sample is not
+   ingested, and the loop is transparent for that tick (``bad_sensor``);
+2. linearly interpolate between the previous accepted sample and this one onto the 100 Hz
+   grid (grid anchored at the first sample, as ``jexo.data.resample`` does), compute the 15
+   channels of each new grid point (``jexo.data.channels.compute_channels``) and write them
+   into a ring buffer; a gap longer than ``max_gap_s`` (dropped or rejected samples) is not
+   bridged: the buffer restarts at this sample (``sensor_gap``, then ``window_filling``);
+3. every ``step_every``-th sample, once the window is full, run the controller ``step``
+   (``lax.cond``; under ``vmap`` both branches run);
+4. return the latest Reference, or, in any fallback, that Reference with K = D = 0
+   (transparent: the impedance law then asks for zero interaction torque).
+
+It never raises on data. The state is a pytree, so the same function runs under ``jit`` in
+a Python loop (:class:`RealtimeController`), a UDP server, or an MJX ``lax.scan`` rollout.
+Time enters as ``dt`` (seconds since the previous sample, computed by the caller in float64)
+so that float32 state never holds a large absolute time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jexo import names
+from jexo.data.channels import compute_channels
+from jexo.propagate.command import Command, CommandArrays, as_command_arrays
+from jexo.propagate.controller import Controller
+from jexo.propagate.step import DEFAULT_STEP_CONFIG, Reference, StepConfig, step
+from jexo.x2_constants import HIP_LIMIT_DEG, KNEE_LIMIT_DEG, SHANK_LENGTH_M, THIGH_LENGTH_M
+
+# One raw sample: the log columns the 15 channels need, in this order (jexo convention).
+RAW_COLUMNS = (*names.JOINTS, *names.JOINT_VELOCITIES, "trunk", *names.INTERACTION_TORQUES,
+               *names.FOOT_LOADS)
+
+STATUS_NAMES = ("ok", "window_filling", "bad_sensor", "sensor_gap", "late")
+OK, WINDOW_FILLING, BAD_SENSOR, SENSOR_GAP, LATE = range(len(STATUS_NAMES))
+
+
+def _default_bounds() -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Plausible raw values: joint limits +- 20 deg, |velocity| <= 20 rad/s (the X2 stops at
+    4.5), |trunk| <= 90 deg, |torque| <= 200 Nm (twice the X2's limit), FSR unbounded."""
+    margin = math.radians(20.0)
+    hip = (math.radians(HIP_LIMIT_DEG[0]) - margin, math.radians(HIP_LIMIT_DEG[1]) + margin)
+    knee = (math.radians(KNEE_LIMIT_DEG[0]) - margin, math.radians(KNEE_LIMIT_DEG[1]) + margin)
+    bounds = {"hip_l": hip, "hip_r": hip, "knee_l": knee, "knee_r": knee,
+              "trunk": (-math.pi / 2, math.pi / 2)}
+    bounds |= {v: (-20.0, 20.0) for v in names.JOINT_VELOCITIES}
+    bounds |= {t: (-200.0, 200.0) for t in names.INTERACTION_TORQUES}
+    bounds |= {f: (-math.inf, math.inf) for f in names.FOOT_LOADS}
+    return tuple(bounds[c][0] for c in RAW_COLUMNS), tuple(bounds[c][1] for c in RAW_COLUMNS)
+
+
+_LOWER, _UPPER = _default_bounds()
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """Static configuration of the real-time loop.
+
+    Attributes:
+        step_every: run ``step`` every k-th sample: 1 = every sensor sample (our goal at
+            333 Hz), 7 = ~48 Hz (the paper's ~50 Hz, one inference per ~20 ms).
+        rate_hz, window_length: the window's grid (paper: 100 Hz, 30 samples).
+        max_gap_s: longest stretch without an accepted sample that is interpolated across.
+        lower, upper: plausible range of each raw column (RAW_COLUMNS order).
+        thigh_length_m, shank_length_m: leg geometry for the foot-position channels.
+        deadline_s: a step slower than this (wall time, measured by RealtimeController) is
+            late; None = ``step_every`` sensor periods (the next step would be due).
+    """
+
+    step_every: int = 1
+    rate_hz: float = names.SAMPLE_RATE_HZ
+    window_length: int = names.WINDOW_LENGTH
+    max_gap_s: float = 0.05
+    lower: tuple[float, ...] = _LOWER
+    upper: tuple[float, ...] = _UPPER
+    thigh_length_m: float = THIGH_LENGTH_M
+    shank_length_m: float = SHANK_LENGTH_M
+    deadline_s: float | None = None
+
+    @property
+    def max_points(self) -> int:
+        """Most grid points one sample can complete (the gap bound over the grid period)."""
+        return int(math.floor(self.max_gap_s * self.rate_hz)) + 1
+
+    @property
+    def deadline(self) -> float:
+        return self.step_every / names.SENSOR_RATE_HZ if self.deadline_s is None \
+            else self.deadline_s
+
+
+DEFAULT_REALTIME_CONFIG = RealtimeConfig()
+
+
+class Sample(NamedTuple):
+    """One raw sensor sample: ``dt`` [s] since the previous one (ignored for the first) and
+    ``values`` (15,) in :data:`RAW_COLUMNS` order, physical units."""
+
+    dt: Array
+    values: Array
+
+
+class Counters(NamedTuple):
+    samples: Array  # samples seen
+    rejected: Array  # bad samples (NaN, implausible, time not moving forward)
+    grid_points: Array  # 100 Hz points written to the window
+    steps: Array  # controller steps run
+    fallbacks: Array  # ticks answered with K = D = 0
+
+
+class RealtimeState(NamedTuple):
+    """The loop's whole state (a pytree of fixed shapes)."""
+
+    window: Array  # (30, 15) ring buffer of 100 Hz channels
+    head: Array  # () index of the next write (= the oldest point once full)
+    filled: Array  # () points in the window, at most window_length
+    last_raw: Array  # (15,) last accepted raw sample
+    started: Array  # () bool: any sample accepted since the last restart
+    to_grid: Array  # () seconds from the last accepted sample to the next grid time
+    pending: Array  # () seconds since the last accepted sample (over rejected ones)
+    since_step: Array  # () samples since the last step
+    reference: Reference  # latest computed Reference (zeros before the first step)
+    status: Array  # () int32 code into STATUS_NAMES of the last tick
+    late: Array  # () bool: the last step missed its deadline (set by the wrapper)
+    counters: Counters
+
+
+def init_state(config: RealtimeConfig = DEFAULT_REALTIME_CONFIG) -> RealtimeState:
+    """The state before the first sample: empty window, zero reference, window_filling."""
+    i0, f0 = jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32)
+    n_raw, n_channels = len(RAW_COLUMNS), len(names.CHANNELS)
+    reference = Reference(*(jnp.zeros(n, jnp.float32) for n in (12, 12, 4, 4, 4, 4)))
+    return RealtimeState(
+        window=jnp.zeros((config.window_length, n_channels), jnp.float32), head=i0, filled=i0,
+        last_raw=jnp.zeros(n_raw, jnp.float32), started=jnp.zeros((), bool), to_grid=f0,
+        pending=f0, since_step=i0, reference=reference,
+        status=jnp.asarray(WINDOW_FILLING, jnp.int32), late=jnp.zeros((), bool),
+        counters=Counters(i0, i0, i0, i0, i0))
+
+
+def ordered_window(state: RealtimeState) -> Array:
+    """The ring buffer in time order, oldest first: (30, 15)."""
+    return jnp.roll(state.window, -state.head, axis=0)
+
+
+def transparent(reference: Reference) -> Reference:
+    """The same reference with K = D = 0: the fallback."""
+    return reference._replace(K=jnp.zeros_like(reference.K), D=jnp.zeros_like(reference.D))
+
+
+def serve_step(state: RealtimeState, sample: Sample, command: CommandArrays, key: Array, *,
+               step_fn, config: RealtimeConfig = DEFAULT_REALTIME_CONFIG
+               ) -> tuple[RealtimeState, Reference]:
+    """Ingest one raw sample; maybe run the controller; return the state and a Reference.
+
+    Args:
+        state: the loop's state.
+        sample: one raw sample (dt, values).
+        command: the therapist command's arrays.
+        key: PRNG key for this tick's step (if one runs).
+        step_fn: ``(window, command, key) -> Reference``, e.g. ``partial(step, params,
+            config=...)``; static.
+        config: static loop configuration.
+
+    Returns:
+        ``(state, reference)``; ``reference`` has K = D = 0 unless ``state.status == OK``.
+    """
+    dt = jnp.asarray(sample.dt, jnp.float32)
+    raw = jnp.asarray(sample.values, jnp.float32)
+    period = 1.0 / config.rate_hz
+    length = config.window_length
+    plausible = (jnp.all(jnp.isfinite(raw)) & jnp.all(raw >= jnp.asarray(config.lower))
+                 & jnp.all(raw <= jnp.asarray(config.upper)))
+    good = plausible & jnp.isfinite(dt) & ((dt > 0) | ~state.started)
+    gap = jnp.where(state.started, state.pending + dt, 0.0)
+    restart = good & (~state.started | (gap > config.max_gap_s))
+
+    # Grid points between the last accepted sample and this one, at offsets (from the last
+    # sample) to_grid + i * period <= gap; on a restart the only point is this sample itself.
+    i = jnp.arange(config.max_points, dtype=jnp.float32)
+    offsets = state.to_grid + i * period
+    emit = good & jnp.where(restart, i == 0, offsets <= gap)
+    weight = jnp.where(restart, 1.0, jnp.clip(offsets / jnp.where(gap > 0, gap, 1.0), 0.0, 1.0))
+    points = state.last_raw + weight[:, None] * (raw - state.last_raw)  # (P, 15) raw columns
+    channels = compute_channels({c: points[:, j] for j, c in enumerate(RAW_COLUMNS)},
+                                config.thigh_length_m, config.shank_length_m)
+    n_emit = jnp.sum(emit.astype(jnp.int32))
+    head0 = jnp.where(restart, 0, state.head)
+    filled0 = jnp.where(restart, 0, state.filled)
+    rank = jnp.cumsum(emit.astype(jnp.int32)) - 1  # write slot of each emitted point
+    slots = jnp.where(emit, (head0 + rank) % length, length)  # length = out of range: dropped
+    window = state.window.at[slots].set(channels.astype(jnp.float32), mode="drop")
+    head = (head0 + n_emit) % length
+    filled = jnp.minimum(filled0 + n_emit, length)
+    emitted_time = jnp.where(restart, 0.0, state.to_grid + n_emit.astype(jnp.float32) * period
+                             - gap)
+    to_grid = jnp.where(good, jnp.where(restart, period, emitted_time), state.to_grid)
+
+    state = state._replace(
+        window=window, head=head, filled=filled, started=state.started | good,
+        last_raw=jnp.where(good, raw, state.last_raw), to_grid=to_grid,
+        pending=jnp.where(good, 0.0, state.pending + jnp.where(dt > 0, dt, 0.0)),
+        since_step=state.since_step + 1)
+
+    run = good & (state.filled == length) & (state.since_step >= config.step_every)
+    reference = jax.lax.cond(run, lambda: step_fn(ordered_window(state), command, key),
+                             lambda: state.reference)
+    steps = state.counters.steps + run.astype(jnp.int32)
+    late = state.late & ~run  # a fresh step clears it; the wrapper sets it if that was late
+    status = jnp.select(
+        [~good, restart & (gap > config.max_gap_s),
+         (state.filled < length) | (steps == 0), late],
+        [BAD_SENSOR, SENSOR_GAP, WINDOW_FILLING, LATE], OK).astype(jnp.int32)
+    c = state.counters
+    counters = Counters(samples=c.samples + 1, rejected=c.rejected + (~good).astype(jnp.int32),
+                        grid_points=c.grid_points + n_emit, steps=steps,
+                        fallbacks=c.fallbacks + (status != OK).astype(jnp.int32))
+    state = state._replace(reference=reference, status=status, late=late, counters=counters,
+                           since_step=jnp.where(run, 0, state.since_step))
+    output = jax.tree_util.tree_map(lambda a, b: jnp.where(status == OK, a, b), reference,
+                                    transparent(reference))
+    return state, output
+
+
+def make_serve_step(step_config: StepConfig = DEFAULT_STEP_CONFIG,
+                    config: RealtimeConfig = DEFAULT_REALTIME_CONFIG):
+    """``serve_step`` jitted with the params as an argument (not baked in as constants):
+    ``(params, state, sample, command, key) -> (state, reference)``."""
+
+    def serve(params, state, sample, command, key):
+        step_fn = partial(step, params, config=step_config)
+        return serve_step(state, sample, command, key, step_fn=step_fn, config=config)
+
+    return jax.jit(serve)
+
+
+class Tick(NamedTuple):
+    """What :meth:`RealtimeController.push` returns for one sample (numpy / Python values)."""
+
+    reference: Reference  # K = D = 0 unless status == "ok"
+    status: str  # one of STATUS_NAMES
+    stepped: bool  # a controller step ran for this sample
+    latency_s: float  # wall time of this push's jitted call
+
+
+class RealtimeController:
+    """A Python loop driver: feed samples at ~333 Hz with :meth:`push`, get Ticks back.
+
+    Measures each call's latency; a call that ran a step and exceeded the deadline makes
+    that tick and the following ones transparent (``late``) until the next step. The jitted
+    function is compiled at construction, so the first real sample is not slow.
+    """
+
+    def __init__(self, controller: Controller, config: RealtimeConfig = DEFAULT_REALTIME_CONFIG,
+                 command: Command | CommandArrays | None = None, seed: int = 0):
+        self.controller = controller
+        self.config = config
+        self.command = command
+        self._key = jax.random.key(seed)
+        self._serve = make_serve_step(controller.config, config)
+        self.state = init_state(config)
+        self._last_time: float | None = None
+        self.latencies: list[float] = []
+        self.deadline_misses = 0
+        warm = Sample(jnp.zeros((), jnp.float32), jnp.zeros(len(RAW_COLUMNS), jnp.float32))
+        jax.block_until_ready(self._serve(controller.params, self.state, warm, self._command(),
+                                          self._key))
+
+    def _command(self) -> CommandArrays:
+        return as_command_arrays(self.command)
+
+    def push(self, sample, t: float, key: Array | None = None) -> Tick:
+        """Feed one raw sample taken at time ``t`` [s].
+
+        ``sample`` is a mapping of :data:`RAW_COLUMNS` names (a missing name counts as NaN,
+        i.e. a bad sample) or an array (15,) in that order. ``key`` defaults to one fixed key
+        (common random numbers across steps).
+        """
+        if isinstance(sample, dict):
+            values = np.array([sample.get(c, np.nan) for c in RAW_COLUMNS], np.float32)
+        else:
+            values = np.asarray(sample, np.float32).reshape(len(RAW_COLUMNS))
+        dt = 0.0 if self._last_time is None else float(t) - self._last_time
+        steps_before = int(self.state.counters.steps)
+        start = time.perf_counter()
+        state, reference = self._serve(self.controller.params, self.state,
+                                       Sample(np.float32(dt), values), self._command(),
+                                       self._key if key is None else key)
+        reference, status, steps = jax.device_get((reference, state.status, state.counters.steps))
+        latency = time.perf_counter() - start
+        stepped = int(steps) > steps_before
+        if latency > self.config.deadline:
+            self.deadline_misses += 1
+            if stepped:
+                state = state._replace(late=jnp.ones((), bool), status=jnp.asarray(LATE))
+                status, reference = LATE, jax.device_get(transparent(reference))
+        if np.isfinite(dt) and dt > 0 or self._last_time is None:
+            self._last_time = float(t)
+        self.state = state
+        self.latencies.append(latency)
+        return Tick(reference, STATUS_NAMES[int(status)], stepped, latency)
+
+    def stats(self) -> dict:
+        """Latency percentiles [ms], deadline misses and the loop's counters."""
+        lat = np.asarray(self.latencies) * 1e3
+        pct = {f"p{p}_ms": float(np.percentile(lat, p)) for p in (50, 90, 99)} if lat.size else {}
+        counters = {k: int(v) for k, v in self.state.counters._asdict().items()}
+        return {**pct, "max_ms": float(lat.max()) if lat.size else None,
+                "deadline_ms": self.config.deadline * 1e3,
+                "deadline_misses": self.deadline_misses, **counters}

@@ -1,0 +1,149 @@
+"""Soak test of ``jexo serve``: stream samples at 333 Hz from the Python client for minutes.
+
+Starts ``jexo serve`` in a child process (as a lab would run it beside its control loop),
+streams the bundled example log in a loop at a fixed rate with absolute-time pacing, and
+reports the server's step latency percentiles (from /health), the client's round trips,
+deadline misses and lost replies. Not part of the test run::
+
+    python scripts/soak.py --model RUN_DIR --seconds 600 --json soak.json
+    python scripts/soak.py --small --seconds 60        # a tiny random-weight controller
+
+Deadline: the X2 loop's 3 ms period (333 Hz). A server-side miss is a step (push + step)
+slower than that; a client-side miss is a reply that arrived after the next sample was due.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_health(url: str, process: subprocess.Popen, timeout_s: float = 300.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise SystemExit(f"jexo serve exited with {process.returncode} before it was up")
+        try:
+            with urllib.request.urlopen(url, timeout=1) as response:
+                return json.load(response)
+        except OSError:
+            time.sleep(0.2)
+    raise SystemExit(f"jexo serve did not answer {url} within {timeout_s} s")
+
+
+def stream(address, seconds: float, rate_hz: float, warmup_s: float) -> dict:
+    """Send samples at ``rate_hz`` for ``seconds``; per-sample round trips and statuses."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _serve import log_samples
+
+    from jexo.serve.client import Client
+
+    period = 1.0 / rate_hz
+    rtts, steps, statuses, lost, late = [], [], {}, 0, 0
+    with Client(address, timeout_s=0.5) as client:
+        start = time.monotonic()
+        n = 0
+        for sample in log_samples(repeat=10**6):
+            due = start + n * period
+            now = time.monotonic()
+            if now < due:
+                time.sleep(due - now)
+            sample["time"] = n * period  # the stream's own clock at 333 Hz
+            try:
+                reference = client.exchange(sample)
+            except TimeoutError:
+                lost += 1
+            else:
+                if n * period >= warmup_s:
+                    rtts.append(client.round_trip_s)
+                    steps.append(reference.step_latency_s)
+                    late += time.monotonic() > due + period
+                statuses[reference.status_name] = statuses.get(reference.status_name, 0) + 1
+            n += 1
+            if n * period >= seconds + warmup_s:
+                break
+    return {"samples": n, "lost_replies": lost, "statuses": statuses,
+            "client_late_replies": late, "client_rtt_ms": percentiles(rtts),
+            "step_latency_ms": percentiles(steps),  # every step after warm-up, from replies
+            "step_deadline_misses": int(np.sum(np.asarray(steps) > period))}
+
+
+def percentiles(seconds: list[float]) -> dict[str, float]:
+    ms = np.asarray(seconds) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "p999": float(np.percentile(ms, 99.9)), "max": float(ms.max())}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", help="a trained run directory")
+    source.add_argument("--small", action="store_true",
+                        help="a tiny random-weight controller (the tests' size)")
+    parser.add_argument("--seconds", type=float, default=600.0)
+    parser.add_argument("--rate", type=float, default=333.0, help="samples per second")
+    parser.add_argument("--warmup", type=float, default=2.0,
+                        help="seconds excluded from the client statistics (compilation)")
+    parser.add_argument("--json", help="write the report as JSON here")
+    args = parser.parse_args()
+
+    tmp = tempfile.TemporaryDirectory()
+    model = args.model
+    if args.small:
+        sys.path.insert(0, str(ROOT / "tests"))
+        from _serve import small_artefact
+
+        model = str(small_artefact(Path(tmp.name) / "run"))
+    port, ui_port = free_port(), free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "jexo.cli", "serve", "--model", model, "--port", str(port),
+         "--ui-port", str(ui_port)], cwd=ROOT, env=os.environ.copy())
+    try:
+        health_url = f"http://127.0.0.1:{ui_port}/health"
+        wait_for_health(health_url, process)
+        client = stream(("127.0.0.1", port), args.seconds, args.rate, args.warmup)
+        server = wait_for_health(health_url, process)
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+    report = {"seconds": args.seconds, "rate_hz": args.rate, "model": args.model or "small",
+              "server": {k: server[k] for k in ("messages_in", "messages_out", "drops",
+                                                "fallbacks", "steps", "deadline_misses",
+                                                "step_latency")},
+              "client": client, "server_exit_code": process.returncode}
+    print(f"{args.seconds:.0f} s at {args.rate:.0f} Hz: {client['samples']} samples, "
+          f"{client['lost_replies']} replies lost")
+    for label, key in (("server step latency", "step_latency_ms"),
+                       ("client round trip  ", "client_rtt_ms")):
+        p = client[key]
+        print(f"{label}  p50 {p['p50']:.3f} ms  p99 {p['p99']:.3f} ms  "
+              f"p99.9 {p['p999']:.3f} ms  max {p['max']:.3f} ms")
+    print(f"deadline misses (> 3 ms): server steps {server['deadline_misses']} of "
+          f"{server['steps']} (whole run); client late replies {client['client_late_replies']}")
+    print(f"statuses {client['statuses']};  server exit code {process.returncode}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
