@@ -18,7 +18,8 @@ import numpy as np
 from jexo.data.synthetic import realism
 from jexo.data.synthetic.subjects import sample_subjects
 
-DEFAULT_REFERENCE = Path(__file__).resolve().parents[2] / "shared/data/locomujoco_walk_1p35ms_100hz.csv"
+DEFAULT_REFERENCE = (Path(__file__).resolve().parents[2]
+                     / "shared/data/locomujoco_walk_1p35ms_100hz.csv")
 
 
 def main() -> int:

@@ -106,15 +106,20 @@ def test_early_stopping_stops_and_restores_each_nets_best():
     # Validation losses per epoch for (member, head): member 0 improves until epoch 1 then
     # worsens; member 1 keeps improving.
     losses = [[3.0, 1.0], [2.0, 0.9], [2.5, 0.8], [2.6, 0.7], [2.7, 0.6]]
-    marks = []
+
+    def emulate_training(state, epoch):
+        """Set every active net's params to the epoch number; frozen nets keep theirs."""
+        active = np.asarray(state.active)
+
+        def write(leaf):
+            leaf = np.asarray(leaf).copy()
+            leaf[active] = epoch
+            return jnp.asarray(leaf)
+
+        return state._replace(params=jax.tree.map(write, state.params))
+
     for epoch, (l0, l1) in enumerate(losses):
-        mark = jax.tree.map(lambda a, e=epoch: jnp.full_like(a, e), state.params)
-        # a frozen net keeps its params: emulate training by writing marks only where active
-        state = state._replace(params=jax.tree.map(
-            lambda new, old: jnp.where(
-                state.active.reshape(state.active.shape + (1,) * (new.ndim - 2)), new, old),
-            mark, state.params))
-        marks.append(mark)
+        state = emulate_training(state, epoch)
         val = jnp.array([[l0] * H, [l1] * H], jnp.float32)
         state = trainer.end_epoch(state, val)
     active = np.asarray(state.active)

@@ -137,8 +137,8 @@ def _parse_c_line(line: str) -> dict:
 
 
 def test_invalid_datagrams_are_counted_dropped_and_survived(server):
-    good = next(log_samples())
-    valid = pack_sensor(SensorMessage.from_columns(1, 0, good))
+    first, second = list(log_samples())[:2]
+    valid = pack_sensor(SensorMessage.from_columns(1, 0, first))
     bad = {
         "truncated": [b"", b"JX", valid[:100]],
         "malformed": [valid + b"\0\0"],
@@ -147,19 +147,19 @@ def test_invalid_datagrams_are_counted_dropped_and_survived(server):
     }
     with Client(server.udp_address, timeout_s=5) as client:
         client.seq = 10
-        assert client.exchange(good).seq_answered == 10
+        assert client.exchange(first).seq_answered == 10
         for datagrams in bad.values():
             for datagram in datagrams:
                 client.send_raw(datagram)
         for seq in (5, 10):  # older than 10, and a duplicate of 10
-            client.send_raw(pack_sensor(SensorMessage.from_columns(seq, 0, good)))
-        reply = client.exchange(good)  # seq 11: the server is still answering
+            client.send_raw(pack_sensor(SensorMessage.from_columns(seq, 0, second)))
+        reply = client.exchange(second)  # seq 11: the server is still answering
     assert reply.seq_answered == 11
     body = health(server, lambda b: b["messages_out"] == 2)
     expected = {reason: len(d) for reason, d in bad.items()} | {"out_of_order": 2}
     assert body["drops"] == expected
     assert body["messages_in"] == 2 + sum(expected.values())
-    assert body["messages_out"] == 2 and body["steps"] == 2
+    assert body["messages_out"] == 2 and body["samples_handled"] == 2
     assert body["fallbacks"] == {"window_filling": 2}
     assert set(body["step_latency"]) == {"p50_ms", "p90_ms", "p99_ms", "max_ms"}
     assert body["udp"]["port"] == server.udp_address[1]

@@ -5,7 +5,9 @@ knee trajectories for their intent, :mod:`jexo.sim.plan`), compliant rather than
 ``tau_h = s (Kp (q_int - q) + Kd (dq_int - dq)) + [M(q) a_int]_joints + g(q)``: a feedforward
 of the intended motion (its joint accelerations ``a_int`` through the mass matrix, and ``g``
 the gravity and Coriolis load from MuJoCo's ``qfrc_bias``), as a wearer who knows their own
-legs would produce, plus a compliant feedback. Human joints are stiffer in stance than in swing
+legs would produce, plus a compliant feedback. The ankles (passive in the X2) are the
+wearer's: they hold the foot level with the ground (world pitch zero), which lifts the toes in
+swing (tibialis anterior) and lets the foot lie flat in stance. Human joints are stiffer in stance than in swing
 (quasi-stiffness in stance of a few Nm/rad/kg, Shamaei et al. 2013, against a compliant
 swing), so the gains of a leg rise by the factor ``s`` from 1 (unloaded) to
 ``stance_gain`` (foot plate loaded with ``full_load_n``). Swing gains are of the order of the
@@ -39,6 +41,8 @@ class WearerConfig:
     stance_gain: float = 4.0  # gain multiplier of a fully loaded leg
     full_load_n: float = 300.0  # foot-plate load at which a leg counts as fully in stance
     feedforward: float = 1.0  # share of the inverse-dynamics feedforward produced
+    kp_ankle: float = 60.0  # Nm/rad toward a level foot
+    kd_ankle: float = 2.0  # Nm s/rad
 
     def gains(self):
         """(kp (4,), kd (4,)) in JOINTS order (hip_l, hip_r, knee_l, knee_r)."""
@@ -70,6 +74,15 @@ def wearer_torque(q, dq, q_int, dq_int, feedforward, foot_load, cfg: WearerConfi
     loaded = jnp.clip(foot_load / cfg.full_load_n, 0.0, 1.0)
     scale = 1.0 + (cfg.stance_gain - 1.0) * jnp.concatenate([loaded, loaded])  # hips, knees
     return scale * (kp * (q_int - q) + kd * (dq_int - dq)) + cfg.feedforward * feedforward
+
+
+def ankle_torque(foot_pitch, ankle_velocity, cfg: WearerConfig):
+    """The wearer's ankle torques [Nm] (2,) levelling each foot (pitch about +y, rad).
+
+    The ankle axis is -y (dorsiflexion positive), so a toe-down foot (positive pitch) is
+    levelled by a positive torque.
+    """
+    return cfg.kp_ankle * foot_pitch - cfg.kd_ankle * ankle_velocity
 
 
 def harness_force(root, droot, target, total_mass, cfg: HarnessConfig, gravity=9.81):

@@ -38,7 +38,13 @@ from jexo.propagate.command import CommandArrays
 from jexo.propagate.impedance import SafetyLimits, impedance_torque
 from jexo.propagate.step import Reference
 from jexo.sim import metrics
-from jexo.sim.human import HarnessConfig, WearerConfig, harness_force, wearer_torque
+from jexo.sim.human import (
+    HarnessConfig,
+    WearerConfig,
+    ankle_torque,
+    harness_force,
+    wearer_torque,
+)
 from jexo.sim.terrain import apply_terrain
 from jexo.sim.x2_model import apply_body, layout
 from jexo.x2_constants import COULOMB_FRICTION_NM, VISCOUS_FRICTION_NMS_RAD
@@ -183,6 +189,9 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         feedforward = mjx.mul_m(m, d, accel)[jd] + d.qfrc_bias[jd]
         human = wearer_torque(q, dq, q_int, dq_int, feedforward,
                               d.sensordata[lay.sensor_foot_load], cfg.wearer)
+        ankle = d.qpos[lay.ankle_qpos]
+        foot_pitch = d.qpos[lay.root_qpos[2]] - q[:2] + q[2:] - ankle
+        ankles = ankle_torque(foot_pitch, d.qvel[lay.ankle_dof], cfg.wearer)
         exo = -tau_int + cfg.friction_compensation * _friction(dq)
         root = jnp.stack([d.xpos[lay.body["pelvis"], 0], d.xpos[lay.body["pelvis"], 2],
                           d.qpos[lay.root_qpos[2]]])
@@ -192,7 +201,8 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         ctrl = jnp.zeros(m.nu, dtype)
         ctrl = ctrl.at[lay.exo_act].set(jnp.clip(exo, -cfg.limits.torque_limit_nm,
                                                  cfg.limits.torque_limit_nm))
-        ctrl = ctrl.at[lay.human_act].set(human).at[lay.harness_act].set(harness)
+        ctrl = ctrl.at[lay.human_act].set(human).at[lay.ankle_act].set(ankles)
+        ctrl = ctrl.at[lay.harness_act].set(harness)
         d = d.replace(ctrl=ctrl)
         d = jax.lax.fori_loop(0, cfg.substeps, lambda _, dd: mjx.step(m, dd), d)
 

@@ -38,8 +38,10 @@ class Layout:
     joint_qpos: np.ndarray  # (4,) JOINTS order
     joint_dof: np.ndarray  # (4,)
     ankle_qpos: np.ndarray  # (2,)
+    ankle_dof: np.ndarray  # (2,)
     exo_act: np.ndarray  # (4,) JOINTS order
     human_act: np.ndarray  # (4,)
+    ankle_act: np.ndarray  # (2,) the wearer's ankle torques
     harness_act: np.ndarray  # (3,)
     sensor_angle: np.ndarray  # (4,) sensordata index
     sensor_velocity: np.ndarray  # (4,)
@@ -81,8 +83,10 @@ def layout() -> Layout:
         joint_qpos=m.jnt_qposadr[ids(joint, JOINTS)],
         joint_dof=m.jnt_dofadr[ids(joint, JOINTS)],
         ankle_qpos=m.jnt_qposadr[ids(joint, ANKLES)],
+        ankle_dof=m.jnt_dofadr[ids(joint, ANKLES)],
         exo_act=ids(act, [f"exo_{j}" for j in JOINTS]),
         human_act=ids(act, [f"human_{j}" for j in JOINTS]),
+        ankle_act=ids(act, [f"human_{a}" for a in ANKLES]),
         harness_act=ids(act, HARNESS),
         sensor_angle=sensor_adr(JOINTS),
         sensor_velocity=sensor_adr(JOINT_VELOCITIES),

@@ -106,12 +106,13 @@ def protocol(rng: np.random.Generator, seconds: float) -> list[TrialSpec]:
 
 
 def generate_trial(subject: Subject, spec: TrialSpec, controller: str,
-                   rng: np.random.Generator, config: SensorConfig = SensorConfig()):
+                   rng: np.random.Generator, config: SensorConfig | None = None):
     """One trial's log columns, sidecar and the truth behind it (intended strides).
 
     Returns ``(columns, meta, truth)``; ``truth`` holds ``heel_strikes``, ``toe_offs`` and
     the plan, for tests that compare what the pipeline recovers with what was intended.
     """
+    config = config or SensorConfig()
     plan, motion_at = simulate(subject, list(spec.segments), rng)
     t = sample_times(spec.duration_s, rng, config)
     motion = motion_at(t)

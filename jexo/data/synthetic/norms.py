@@ -90,7 +90,7 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
         knee_late=math.radians(12.0 + 23.0 * rel + 1.0 * down),
         lean=math.radians(2.0 * rel + 0.5 * up - 0.2 * down),
         swing_peak=0.3,
-        swing_x_lag=0.08,
+        swing_x_lag=0.04,
         swing_x_lag_peak=0.65,
         pelvis_lead=0.48,
         speed_modulation=0.10 * rel,
@@ -114,12 +114,14 @@ def _stairs(subject: Subject, segment: Segment) -> StepNorms:
             knee_loading=math.radians(53.0 + 60.0 * (riser - 0.15) / size),
             knee_midstance=math.radians(8.0),
             knee_late=math.radians(40.0), lean=math.radians(6.0),
-            swing_peak=0.45, swing_x_lag=0.25, swing_x_lag_peak=0.4, pelvis_lead=0.30, speed_modulation=0.0)
+            swing_peak=0.45, swing_x_lag=0.25, swing_x_lag_peak=0.4, pelvis_lead=0.30,
+            speed_modulation=0.0)
     return StepNorms(
         step_length=terrain.tread_m, stride_time=stride_time, stance=0.62,
         clearance=riser + 0.5 * lift, strike_pitch=math.radians(-18.0),
         toe_off_pitch=math.radians(18.0), foot_flat=0.10, heel_off=0.45,
         knee_contact=math.radians(8.0), knee_loading=math.radians(25.0),
         knee_midstance=math.radians(35.0), knee_late=math.radians(70.0),
-        lean=math.radians(1.0), swing_peak=0.2, swing_x_lag=-0.15, swing_x_lag_peak=0.4, pelvis_lead=0.6,
+        lean=math.radians(1.0), swing_peak=0.2, swing_x_lag=-0.15, swing_x_lag_peak=0.4,
+        pelvis_lead=0.6,
         speed_modulation=0.0)

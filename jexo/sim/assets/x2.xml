@@ -71,7 +71,7 @@
           <inertial pos="0 0 -0.18" mass="4.365" diaginertia="0.06289 0.06289 0.01258"/>
           <geom name="shank_l" type="capsule" fromto="0 0 0 0 0 -0.40" size="0.05"/>
           <body name="foot_l" pos="0 0 -0.40">
-            <joint name="ankle_l" type="hinge" axis="0 -1 0" range="-0.6 0.6" stiffness="150" damping="3"/>
+            <joint name="ankle_l" type="hinge" axis="0 -1 0" range="-0.6 0.6" damping="3"/>
             <inertial pos="0.082 0 -0.0339" mass="2.265" diaginertia="0.02331 0.02331 0.00466"/>
             <geom name="heel_l" class="foot_contact" pos="-0.02525 0 -0.04286"/>
             <geom name="toe_l" class="foot_contact" pos="0.18923 0 -0.04286"/>
@@ -89,7 +89,7 @@
           <inertial pos="0 0 -0.18" mass="4.365" diaginertia="0.06289 0.06289 0.01258"/>
           <geom name="shank_r" type="capsule" fromto="0 0 0 0 0 -0.40" size="0.05"/>
           <body name="foot_r" pos="0 0 -0.40">
-            <joint name="ankle_r" type="hinge" axis="0 -1 0" range="-0.6 0.6" stiffness="150" damping="3"/>
+            <joint name="ankle_r" type="hinge" axis="0 -1 0" range="-0.6 0.6" damping="3"/>
             <inertial pos="0.082 0 -0.0339" mass="2.265" diaginertia="0.02331 0.02331 0.00466"/>
             <geom name="heel_r" class="foot_contact" pos="-0.02525 0 -0.04286"/>
             <geom name="toe_r" class="foot_contact" pos="0.18923 0 -0.04286"/>
@@ -109,6 +109,8 @@
     <motor name="human_hip_r" joint="hip_r"/>
     <motor name="human_knee_l" joint="knee_l"/>
     <motor name="human_knee_r" joint="knee_r"/>
+    <motor name="human_ankle_l" joint="ankle_l"/>
+    <motor name="human_ankle_r" joint="ankle_r"/>
     <motor name="harness_x" joint="root_x"/>
     <motor name="harness_z" joint="root_z"/>
     <motor name="harness_pitch" joint="root_pitch"/>

@@ -1,0 +1,156 @@
+"""The controller step against a float64 numpy forward pass of the same ensembles.
+
+The numpy reference (tests/propagate_fixtures.py) is written from the parameter layout,
+independently of the jax heads.
+"""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from propagate_fixtures import np_cpm_outputs, np_fem_features, random_params, random_window
+
+from jexo.models import ArtefactMeta, CPMConfig, FEMConfig, save_artefact
+from jexo.names import FEATURES
+from jexo.propagate.command import PHASE_COS, PHASE_SIN, Command, neutral_command
+from jexo.propagate.controller import Controller, load
+from jexo.propagate.step import StepConfig, step
+
+PARAMS = random_params(0)
+WINDOW = random_window(0)
+N_MC = 8192
+MC = jax.jit(partial(step, config=StepConfig(n_samples=N_MC)))
+SIGMA = jax.jit(partial(step, config=StepConfig(mode="sigma")))
+
+
+def np_gaussian(params, window):
+    features = np_fem_features(params, window)
+    return features.mean(0), features.std(0)
+
+
+def np_cubature(params, mu, sigma):
+    """Independent float64 cubature rule: 2n points mu +- sqrt(n) sigma_j, weights 1/(2n)."""
+    n = mu.size
+    points = np.concatenate([mu + np.sqrt(n) * np.diag(sigma), mu - np.sqrt(n) * np.diag(sigma)])
+    y = np_cpm_outputs(params, points)  # (M, 8, 2n)
+    means, variances = y.mean(-1), y.var(-1)
+    return means.mean(0), np.sqrt(variances.mean(0) + means.var(0))
+
+
+def np_gains(params, std):
+    p = jax.tree_util.tree_map(np.asarray, params)
+    ratio = np.clip(1 - std / p.sigma_max, 0, 1)
+    return p.k_s * ratio[:4], p.d_s * ratio[4:]
+
+
+def test_feature_gaussian_matches_numpy():
+    ref = MC(PARAMS, WINDOW, neutral_command(), jax.random.key(0))
+    mu, sigma = np_gaussian(PARAMS, WINDOW)
+    np.testing.assert_allclose(ref.mu_f, mu, atol=2e-5)
+    np.testing.assert_allclose(ref.sigma_f, sigma, atol=2e-5)
+
+
+def test_monte_carlo_step_matches_numpy_within_mc_error():
+    ref = MC(PARAMS, WINDOW, neutral_command(), jax.random.key(1))
+    mu, sigma = np_gaussian(PARAMS, WINDOW)
+    # numpy's own Monte-Carlo, 10x larger, from numpy's generator.
+    samples = np.random.default_rng(5).normal(mu, sigma, (10 * N_MC, 12))
+    y = np_cpm_outputs(PARAMS, samples)  # (M, 8, 10 N)
+    want_mean, want_std = y.mean(axis=(0, 2)), y.std(axis=(0, 2))
+    # Standard errors of the jax estimate (N samples shared by all members).
+    se_mean = y.mean(0).std(-1) / np.sqrt(N_MC)
+    spread = ((y - want_mean[None, :, None]) ** 2).mean(0)  # per-sample variance contribution
+    se_std = spread.std(-1) / np.sqrt(N_MC) / (2 * want_std)
+    got = np.concatenate([ref.theta_d, ref.dtheta_d])
+    assert np.all(np.abs(got - want_mean) < 5 * se_mean * np.sqrt(1.1)), (got, want_mean)
+    # The K, D formula inverted gives back the std where it is not clipped.
+    k, d = np_gains(PARAMS, want_std)
+    tolerance = 5 * se_std * np.sqrt(1.1) / np.asarray(PARAMS.sigma_max)
+    np.testing.assert_array_less(np.abs(np.asarray(ref.K) - k), tolerance[:4] * 80 + 1e-4)
+    np.testing.assert_array_less(np.abs(np.asarray(ref.D) - d), tolerance[4:] * 8 + 1e-4)
+    assert np.any((k > 0) & (k < np.asarray(PARAMS.k_s)))  # the test sees unclipped gains
+
+
+def test_sigma_point_step_matches_numpy_cubature():
+    ref = SIGMA(PARAMS, WINDOW, neutral_command(), jax.random.key(0))
+    mean, std = np_cubature(PARAMS, *np_gaussian(PARAMS, WINDOW))
+    np.testing.assert_allclose(np.concatenate([ref.theta_d, ref.dtheta_d]), mean, atol=1e-4)
+    k, d = np_gains(PARAMS, std)
+    np.testing.assert_allclose(ref.K, k, atol=2e-3)
+    np.testing.assert_allclose(ref.D, d, atol=2e-4)
+
+
+def test_sigma_points_are_as_accurate_as_monte_carlo_256():
+    """Against a 10^5-sample numpy reference: sigma points within the error MC N=256 has."""
+    mu, sigma = np_gaussian(PARAMS, WINDOW)
+    samples = np.random.default_rng(6).normal(mu, sigma, (100_000, 12))
+    y = np_cpm_outputs(PARAMS, samples)
+    want_mean, want_std = y.mean(axis=(0, 2)), y.std(axis=(0, 2))
+    mean, std = np_cubature(PARAMS, mu, sigma)
+    se_mean_256 = y.mean(0).std(-1) / np.sqrt(256)
+    assert np.sqrt(np.mean(((mean - want_mean) / se_mean_256) ** 2)) < 1.5
+    assert np.max(np.abs(std - want_std) / want_std) < 0.1
+
+
+def test_override_and_phase_advance_through_step():
+    neutral = SIGMA(PARAMS, WINDOW, neutral_command(), jax.random.key(0))
+    command = Command({"step_length_l": 0.34, "step_height_r": -0.17}, phase_advance=25.0)
+    ref = SIGMA(PARAMS, WINDOW, command.arrays(), jax.random.key(0))
+    assert float(ref.mu_f[FEATURES.index("step_length_l")]) == np.float32(0.34)
+    assert float(ref.mu_f[FEATURES.index("step_height_r")]) == np.float32(-0.17)
+    for c, s in zip(PHASE_COS, PHASE_SIN, strict=True):
+        np.testing.assert_allclose([ref.mu_f[c], ref.mu_f[s]],
+                                   [-neutral.mu_f[s], neutral.mu_f[c]], atol=1e-6)
+    assert not np.allclose(ref.theta_d, neutral.theta_d)  # the command reaches the CPMs
+
+
+def test_gains_in_range_for_any_uncertainty():
+    windows = np.stack([random_window(s) * 3 for s in range(4)])
+    for sigma_max in (1e-3, 0.3, 1e3):
+        params = PARAMS._replace(sigma_max=jnp.full(8, sigma_max, jnp.float32))
+        refs = jax.vmap(SIGMA, in_axes=(None, 0, None, None))(
+            params, windows, neutral_command(), jax.random.key(0))
+        assert np.all((refs.K >= 0) & (refs.K <= params.k_s))
+        assert np.all((refs.D >= 0) & (refs.D <= params.d_s))
+        if sigma_max == 1e-3:
+            assert np.all(refs.K == 0) and np.all(refs.D == 0)
+
+
+def test_same_key_same_result_and_batch_equals_singles():
+    controller = Controller.from_params(PARAMS, n_samples=64)
+    keys = jax.random.split(jax.random.key(2), 3)
+    windows = np.stack([random_window(s) for s in range(3)])
+    commands = [None, Command({"step_clearance_l": 0.12}), Command(phase_advance=5.0)]
+    batch = controller.step_batch(windows, commands, keys)
+    for b in range(3):
+        single = controller.step(windows[b], commands[b], keys[b])
+        again = controller.step(windows[b], commands[b], keys[b])
+        for got, want, repeat in zip(batch, single, again, strict=True):
+            np.testing.assert_array_equal(want, repeat)
+            np.testing.assert_allclose(got[b], want, rtol=1e-5, atol=1e-5)
+    other = controller.step(windows[0], None, jax.random.key(99))
+    assert not np.array_equal(other.theta_d, batch.theta_d[0])
+    defaults = controller.step_batch(windows[:2])  # no commands, the fixed default key
+    np.testing.assert_allclose(defaults.K[1], controller.step(windows[1]).K, rtol=1e-5)
+
+
+def test_paper_counts_and_artefact_round_trip(tmp_path):
+    """6 members x 12 features, 6 x 8 outputs; saved, loaded with jexo's load, same result."""
+    fem_cfg, cpm_cfg = FEMConfig(hidden=4, dense=4), CPMConfig(widths=(8, 8, 8, 8))
+    params = random_params(1, fem_cfg, cpm_cfg, members=6)
+    save_artefact(tmp_path, params, ArtefactMeta(fem=fem_cfg, cpm=cpm_cfg, members=6))
+    controller = load(tmp_path, mode="sigma")
+    assert controller.meta.members == 6
+    ref = controller.step(WINDOW)
+    assert [np.shape(x) for x in ref] == [(12,), (12,), (4,), (4,), (4,), (4,)]
+    mu, sigma = np_gaussian(params, WINDOW)
+    np.testing.assert_allclose(ref.mu_f, mu, atol=2e-5)
+    mean, _ = np_cubature(params, mu, sigma)
+    np.testing.assert_allclose(np.concatenate([ref.theta_d, ref.dtheta_d]), mean, atol=1e-4)
+
+
+def test_unknown_controller_option_is_refused():
+    with pytest.raises(Exception, match="unknown controller option"):
+        Controller.from_params(PARAMS, n_sample=5)
