@@ -127,7 +127,8 @@ def main() -> int:
         process.wait(timeout=30)
     report = {"seconds": args.seconds, "rate_hz": args.rate, "model": args.model or "small",
               "server": {k: server[k] for k in ("messages_in", "messages_out", "drops",
-                                                "fallbacks", "steps", "deadline_misses",
+                                                "fallbacks", "samples_handled",
+                                                "controller_steps", "deadline_misses",
                                                 "step_latency")},
               "client": client, "server_exit_code": process.returncode}
     print(f"{args.seconds:.0f} s at {args.rate:.0f} Hz: {client['samples']} samples, "
@@ -137,8 +138,10 @@ def main() -> int:
         p = client[key]
         print(f"{label}  p50 {p['p50']:.3f} ms  p99 {p['p99']:.3f} ms  "
               f"p99.9 {p['p999']:.3f} ms  max {p['max']:.3f} ms")
-    print(f"deadline misses (> 3 ms): server steps {server['deadline_misses']} of "
-          f"{server['steps']} (whole run); client late replies {client['client_late_replies']}")
+    print(f"deadline misses (> {server['deadline_s'] * 1e3:.1f} ms): server "
+          f"{server['deadline_misses']} of {server['samples_handled']} samples (whole run, "
+          f"warm-up included), {client['step_deadline_misses']} after warm-up; client late "
+          f"replies {client['client_late_replies']}")
     print(f"statuses {client['statuses']};  server exit code {process.returncode}")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")

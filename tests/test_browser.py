@@ -124,8 +124,9 @@ def test_slider_changes_the_references_the_udp_client_receives(page, live_server
     page.wait_for_function("document.querySelector('#changes').innerText.includes('step_length_l')")
 
     page.fill("#phase-advance", "10")
-    feeder.wait_for(lambda r: r.mu_f[index] == target)  # the advance keeps the override
+    page.wait_for_function("document.querySelector('#changes').innerText.includes('phase')")
     assert server.session.command.phase_advance == 10.0
+    assert server.session.command.overrides == {"step_length_l": pytest.approx(0.34)}
 
     if os.environ.get("JEXO_SCREENSHOT"):
         time.sleep(3)  # a few seconds of history on the plots

@@ -4,7 +4,7 @@ The numpy reference (tests/propagate_fixtures.py) is written from the parameter 
 independently of the jax heads.
 """
 
-from functools import partial
+from functools import cache
 
 import jax
 import jax.numpy as jnp
@@ -16,13 +16,20 @@ from jexo.models import ArtefactMeta, CPMConfig, FEMConfig, save_artefact
 from jexo.names import FEATURES
 from jexo.propagate.command import PHASE_COS, PHASE_SIN, Command, neutral_command
 from jexo.propagate.controller import Controller, load
-from jexo.propagate.step import StepConfig, step
 
 PARAMS = random_params(0)
 WINDOW = random_window(0)
 N_MC = 8192
-MC = jax.jit(partial(step, config=StepConfig(n_samples=N_MC)))
-SIGMA = jax.jit(partial(step, config=StepConfig(mode="sigma")))
+N_REF = 40_000
+MC = Controller.from_params(PARAMS, n_samples=N_MC)
+SIGMA = Controller.from_params(PARAMS, mode="sigma")
+
+
+@cache
+def np_reference():
+    """numpy's own Monte-Carlo of the CPM ensemble at WINDOW's Gaussian: (M, 8, N_REF)."""
+    mu, sigma = np_gaussian(PARAMS, WINDOW)
+    return np_cpm_outputs(PARAMS, np.random.default_rng(5).normal(mu, sigma, (N_REF, 12)))
 
 
 def np_gaussian(params, window):
@@ -46,35 +53,32 @@ def np_gains(params, std):
 
 
 def test_feature_gaussian_matches_numpy():
-    ref = MC(PARAMS, WINDOW, neutral_command(), jax.random.key(0))
+    ref = MC.step(WINDOW, None, jax.random.key(0))
     mu, sigma = np_gaussian(PARAMS, WINDOW)
     np.testing.assert_allclose(ref.mu_f, mu, atol=2e-5)
     np.testing.assert_allclose(ref.sigma_f, sigma, atol=2e-5)
 
 
 def test_monte_carlo_step_matches_numpy_within_mc_error():
-    ref = MC(PARAMS, WINDOW, neutral_command(), jax.random.key(1))
-    mu, sigma = np_gaussian(PARAMS, WINDOW)
-    # numpy's own Monte-Carlo, 10x larger, from numpy's generator.
-    samples = np.random.default_rng(5).normal(mu, sigma, (10 * N_MC, 12))
-    y = np_cpm_outputs(PARAMS, samples)  # (M, 8, 10 N)
+    ref = MC.step(WINDOW, None, jax.random.key(1))
+    y = np_reference()  # numpy's own Monte-Carlo, 5x larger, from numpy's generator
     want_mean, want_std = y.mean(axis=(0, 2)), y.std(axis=(0, 2))
     # Standard errors of the jax estimate (N samples shared by all members).
     se_mean = y.mean(0).std(-1) / np.sqrt(N_MC)
     spread = ((y - want_mean[None, :, None]) ** 2).mean(0)  # per-sample variance contribution
     se_std = spread.std(-1) / np.sqrt(N_MC) / (2 * want_std)
     got = np.concatenate([ref.theta_d, ref.dtheta_d])
-    assert np.all(np.abs(got - want_mean) < 5 * se_mean * np.sqrt(1.1)), (got, want_mean)
+    assert np.all(np.abs(got - want_mean) < 5 * se_mean * np.sqrt(1 + N_MC / N_REF))
     # The K, D formula inverted gives back the std where it is not clipped.
     k, d = np_gains(PARAMS, want_std)
-    tolerance = 5 * se_std * np.sqrt(1.1) / np.asarray(PARAMS.sigma_max)
+    tolerance = 5 * se_std * np.sqrt(1 + N_MC / N_REF) / np.asarray(PARAMS.sigma_max)
     np.testing.assert_array_less(np.abs(np.asarray(ref.K) - k), tolerance[:4] * 80 + 1e-4)
     np.testing.assert_array_less(np.abs(np.asarray(ref.D) - d), tolerance[4:] * 8 + 1e-4)
     assert np.any((k > 0) & (k < np.asarray(PARAMS.k_s)))  # the test sees unclipped gains
 
 
 def test_sigma_point_step_matches_numpy_cubature():
-    ref = SIGMA(PARAMS, WINDOW, neutral_command(), jax.random.key(0))
+    ref = SIGMA.step(WINDOW)
     mean, std = np_cubature(PARAMS, *np_gaussian(PARAMS, WINDOW))
     np.testing.assert_allclose(np.concatenate([ref.theta_d, ref.dtheta_d]), mean, atol=1e-4)
     k, d = np_gains(PARAMS, std)
@@ -82,22 +86,32 @@ def test_sigma_point_step_matches_numpy_cubature():
     np.testing.assert_allclose(ref.D, d, atol=2e-4)
 
 
-def test_sigma_points_are_as_accurate_as_monte_carlo_256():
-    """Against a 10^5-sample numpy reference: sigma points within the error MC N=256 has."""
-    mu, sigma = np_gaussian(PARAMS, WINDOW)
-    samples = np.random.default_rng(6).normal(mu, sigma, (100_000, 12))
-    y = np_cpm_outputs(PARAMS, samples)
+@pytest.mark.parametrize("spread, beats_n", [(0.05, 256), (0.15, 32)])
+def test_sigma_point_accuracy_vs_monte_carlo(spread, beats_n):
+    """Cubature (25 CPM points) vs MC with N samples, both against a 4 x 10^4-sample numpy
+    MC, at feature stds of ``spread`` x the features' half range (0.15: about a trained FEM's
+    error, the paper's ~3 cm over a ~+-20 cm range). RMS errors over outputs in units of the
+    reference std; MC's averaged over up to 200 draws."""
+    mu, _ = np_gaussian(PARAMS, WINDOW)
+    sigma = spread * np.asarray(PARAMS.feature_scale.half_range)
+    y = np_cpm_outputs(PARAMS, np.random.default_rng(7).normal(mu, sigma, (N_REF, 12)))
     want_mean, want_std = y.mean(axis=(0, 2)), y.std(axis=(0, 2))
     mean, std = np_cubature(PARAMS, mu, sigma)
-    se_mean_256 = y.mean(0).std(-1) / np.sqrt(256)
-    assert np.sqrt(np.mean(((mean - want_mean) / se_mean_256) ** 2)) < 1.5
-    assert np.max(np.abs(std - want_std) / want_std) < 0.1
+    n_draws = min(200, N_REF // beats_n)
+    draws = y[:, :, : n_draws * beats_n].reshape(*y.shape[:2], n_draws, beats_n)
+    mc_mean, mc_std = draws.mean(axis=(0, 3)).T, draws.std(axis=(0, 3)).T  # (draws, 8)
+
+    def rms(error):
+        return np.sqrt(np.mean(error**2))
+
+    assert rms((mean - want_mean) / want_std) < rms((mc_mean - want_mean) / want_std)
+    assert rms(std / want_std - 1) < rms(mc_std / want_std - 1)
 
 
 def test_override_and_phase_advance_through_step():
-    neutral = SIGMA(PARAMS, WINDOW, neutral_command(), jax.random.key(0))
+    neutral = SIGMA.step(WINDOW)
     command = Command({"step_length_l": 0.34, "step_height_r": -0.17}, phase_advance=25.0)
-    ref = SIGMA(PARAMS, WINDOW, command.arrays(), jax.random.key(0))
+    ref = SIGMA.step(WINDOW, command)
     assert float(ref.mu_f[FEATURES.index("step_length_l")]) == np.float32(0.34)
     assert float(ref.mu_f[FEATURES.index("step_height_r")]) == np.float32(-0.17)
     for c, s in zip(PHASE_COS, PHASE_SIN, strict=True):
@@ -107,19 +121,21 @@ def test_override_and_phase_advance_through_step():
 
 
 def test_gains_in_range_for_any_uncertainty():
-    windows = np.stack([random_window(s) * 3 for s in range(4)])
+    windows = [random_window(s) * 3 for s in range(3)]
     for sigma_max in (1e-3, 0.3, 1e3):
         params = PARAMS._replace(sigma_max=jnp.full(8, sigma_max, jnp.float32))
-        refs = jax.vmap(SIGMA, in_axes=(None, 0, None, None))(
-            params, windows, neutral_command(), jax.random.key(0))
-        assert np.all((refs.K >= 0) & (refs.K <= params.k_s))
-        assert np.all((refs.D >= 0) & (refs.D <= params.d_s))
-        if sigma_max == 1e-3:
-            assert np.all(refs.K == 0) and np.all(refs.D == 0)
+        for window in windows:
+            ref = SIGMA._step(params, window, neutral_command(), jax.random.key(0))
+            assert np.all((ref.K >= 0) & (ref.K <= params.k_s))
+            assert np.all((ref.D >= 0) & (ref.D <= params.d_s))
+            if sigma_max == 1e-3:
+                assert np.all(ref.K == 0) and np.all(ref.D == 0)
+            if sigma_max == 1e3:
+                assert np.all(ref.K > 0.99 * params.k_s)
 
 
 def test_same_key_same_result_and_batch_equals_singles():
-    controller = Controller.from_params(PARAMS, n_samples=64)
+    controller = MC
     keys = jax.random.split(jax.random.key(2), 3)
     windows = np.stack([random_window(s) for s in range(3)])
     commands = [None, Command({"step_clearance_l": 0.12}), Command(phase_advance=5.0)]

@@ -63,8 +63,12 @@ def test_stairs_and_ramps_within_published_ranges(cohort):
             assert lo <= rom[terrain][joint] <= hi, (terrain, joint, rom[terrain])
     # Protopapadaki et al. 2007: hip ROM much larger ascending than descending.
     assert rom["stairs_up"]["hip"] - rom["stairs_down"]["hip"] > 15
-    # McIntosh et al. 2006: uphill needs more hip motion, downhill more stance knee flexion.
-    assert rom["ramp_up_10deg"]["hip"] > rom["level"]["hip"] + 5
+    # McIntosh et al. 2006: hip flexion at heel strike grows from -10 to +10 deg; knee
+    # flexion at heel strike grows walking up (not down); downhill loads a flexed knee.
+    hip_contact = [rom[k]["hip_contact"] for k in ("ramp_down_10deg", "level", "ramp_up_10deg")]
+    assert hip_contact[0] < hip_contact[1] < hip_contact[2]
+    assert rom["ramp_up_10deg"]["knee_contact"] > rom["level"]["knee_contact"] + 5
+    assert rom["ramp_down_10deg"]["knee_contact"] < rom["level"]["knee_contact"] + 5
     assert rom["ramp_down_10deg"]["knee_loading"] > rom["level"]["knee_loading"] + 5
 
 

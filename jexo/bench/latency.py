@@ -198,5 +198,5 @@ def run_latency(impls: Sequence[str], hs: Sequence[int], ns: Sequence[int], *,
             progress(f"stages {impl} h={h_stage} n={n_stage}")
             doc["results"].extend(measure_stages(impl, h_stage, n_stage, timing))
     report.add_ratios(doc, baselines)
-    return doc
+    return report.finish(doc)
 

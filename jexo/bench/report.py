@@ -187,7 +187,12 @@ def _row(cols: Sequence[str], row: dict) -> str:
     return " ".join(cells)
 
 
-def write_json(doc: dict, path: str | os.PathLike) -> None:
-    """Write the document (with the load after the run) as indented JSON."""
+def finish(doc: dict) -> dict:
+    """Stamp the load average after the run (the machine may be shared) and return doc."""
     doc["machine"]["load_after"] = load_average()
+    return doc
+
+
+def write_json(doc: dict, path: str | os.PathLike) -> None:
+    """Write the document as indented JSON."""
     pathlib.Path(path).write_text(json.dumps(doc, indent=2) + "\n")

@@ -62,4 +62,4 @@ def run_throughput(impls: Sequence[str], batches: Sequence[int], *, h: int = 32,
         for batch in batches:
             progress(f"batch {impl} B={batch}")
             doc["results"].append(measure_batch(impl, h, n, batch, timing))
-    return doc
+    return report.finish(doc)

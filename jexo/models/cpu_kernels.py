@@ -25,7 +25,8 @@ import jax.numpy as jnp
 from jax import Array
 
 SOURCE = pathlib.Path(__file__).with_name("fused_cpu.cc")
-FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fPIC", "-shared", "-std=c++17")
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fPIC", "-shared",
+         "-std=c++17")
 TARGETS = {"jexo_bilstm": "JexoBiLstm", "jexo_mlp": "JexoMlp"}
 
 

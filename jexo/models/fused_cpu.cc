@@ -57,6 +57,14 @@ int Cores() {
   return cores;
 }
 
+// A pause that yields the core now and then: on an oversubscribed machine a pure spin
+// would burn the time slice the thread it waits for needs.
+inline void Relax() {
+  thread_local unsigned spins = 0;
+  if (++spins % 64 == 0) sched_yield();
+  else _mm_pause();
+}
+
 class Helpers {
  public:
   static Helpers& Get() {
@@ -83,7 +91,7 @@ class Helpers {
       const auto spin_until = std::chrono::steady_clock::now() + std::chrono::microseconds(200);
       while (epoch_.load(std::memory_order_acquire) == seen &&
              std::chrono::steady_clock::now() < spin_until)
-        _mm_pause();
+        Relax();
       std::shared_ptr<std::function<void()>> job;
       {
         std::unique_lock<std::mutex> lock(mu_);
@@ -115,7 +123,7 @@ void ParallelFor(int64_t items, const F& body) {
   if (items > 1 && helpers.size() > 0)
     helpers.Post(std::make_shared<std::function<void()>>(work));
   work();
-  while (state->finished.load(std::memory_order_acquire) < items) _mm_pause();
+  while (state->finished.load(std::memory_order_acquire) < items) Relax();
 }
 
 // ---- C[r, :] = act(bias + A[r, :] @ W) for a tile of R rows ------------------------------

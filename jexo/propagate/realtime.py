@@ -77,8 +77,6 @@ class RealtimeConfig:
         max_gap_s: longest stretch without an accepted sample that is interpolated across.
         lower, upper: plausible range of each raw column (RAW_COLUMNS order).
         thigh_length_m, shank_length_m: leg geometry for the foot-position channels.
-        deadline_s: a step slower than this (wall time, measured by RealtimeController) is
-            late; None = ``step_every`` sensor periods (the next step would be due).
     """
 
     step_every: int = 1
@@ -89,17 +87,11 @@ class RealtimeConfig:
     upper: tuple[float, ...] = _UPPER
     thigh_length_m: float = THIGH_LENGTH_M
     shank_length_m: float = SHANK_LENGTH_M
-    deadline_s: float | None = None
 
     @property
     def max_points(self) -> int:
         """Most grid points one sample can complete (the gap bound over the grid period)."""
         return int(math.floor(self.max_gap_s * self.rate_hz)) + 1
-
-    @property
-    def deadline(self) -> float:
-        return self.step_every / names.SENSOR_RATE_HZ if self.deadline_s is None \
-            else self.deadline_s
 
 
 DEFAULT_REALTIME_CONFIG = RealtimeConfig()
@@ -259,15 +251,19 @@ class Tick(NamedTuple):
 class RealtimeController:
     """A Python loop driver: feed samples at ~333 Hz with :meth:`push`, get Ticks back.
 
-    Measures each call's latency; a call that ran a step and exceeded the deadline makes
-    that tick and the following ones transparent (``late``) until the next step. The jitted
-    function is compiled at construction, so the first real sample is not slow.
+    Measures each call's latency; a call that ran a step and took longer than
+    ``deadline_s`` makes that tick and the following ones transparent (``late``) until the
+    next step. ``deadline_s=None``: ``step_every`` sensor periods (when the next step is due).
+    The jitted function is compiled at construction, so the first real sample is not slow.
     """
 
     def __init__(self, controller: Controller, config: RealtimeConfig = DEFAULT_REALTIME_CONFIG,
-                 command: Command | CommandArrays | None = None, seed: int = 0):
+                 command: Command | CommandArrays | None = None, seed: int = 0,
+                 deadline_s: float | None = None):
         self.controller = controller
         self.config = config
+        self.deadline_s = config.step_every / names.SENSOR_RATE_HZ if deadline_s is None \
+            else deadline_s
         self.command = command
         self._key = jax.random.key(seed)
         self._serve = make_serve_step(controller.config, config)
@@ -275,7 +271,8 @@ class RealtimeController:
         self._last_time: float | None = None
         self.latencies: list[float] = []
         self.deadline_misses = 0
-        warm = Sample(jnp.zeros((), jnp.float32), jnp.zeros(len(RAW_COLUMNS), jnp.float32))
+        # Compile now, with the argument types push uses (numpy inputs, this state's types).
+        warm = Sample(np.float32(0.0), np.zeros(len(RAW_COLUMNS), np.float32))
         jax.block_until_ready(self._serve(controller.params, self.state, warm, self._command(),
                                           self._key))
 
@@ -302,10 +299,11 @@ class RealtimeController:
         reference, status, steps = jax.device_get((reference, state.status, state.counters.steps))
         latency = time.perf_counter() - start
         stepped = int(steps) > steps_before
-        if latency > self.config.deadline:
+        if latency > self.deadline_s:
             self.deadline_misses += 1
             if stepped:
-                state = state._replace(late=jnp.ones((), bool), status=jnp.asarray(LATE))
+                state = state._replace(late=jnp.ones((), bool),
+                                       status=jnp.asarray(LATE, jnp.int32))
                 status, reference = LATE, jax.device_get(transparent(reference))
         if np.isfinite(dt) and dt > 0 or self._last_time is None:
             self._last_time = float(t)
@@ -319,5 +317,5 @@ class RealtimeController:
         pct = {f"p{p}_ms": float(np.percentile(lat, p)) for p in (50, 90, 99)} if lat.size else {}
         counters = {k: int(v) for k, v in self.state.counters._asdict().items()}
         return {**pct, "max_ms": float(lat.max()) if lat.size else None,
-                "deadline_ms": self.config.deadline * 1e3,
+                "deadline_ms": self.deadline_s * 1e3,
                 "deadline_misses": self.deadline_misses, **counters}

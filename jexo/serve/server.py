@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 import socket
 import threading
@@ -18,6 +19,8 @@ import numpy as np
 import uvicorn
 
 from jexo.names import SENSOR_RATE_HZ
+from jexo.propagate.controller import load
+from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController, init_state
 from jexo.serve.metrics import SENSOR_PERIOD_S, Metrics
 from jexo.serve.session import Session
 from jexo.serve.udp import RealtimeLike, UdpServer
@@ -27,36 +30,46 @@ logger = logging.getLogger("jexo.serve")
 
 
 def load_realtime(run_dir, *, seed: int = 0, step_every: int = 1,
-                  deadline_s: float | None = None, **step_options) -> RealtimeLike:
+                  deadline_s: float | None = None, **step_options) -> RealtimeController:
     """The real-time controller of a trained run, compiled and ready for :class:`JexoServer`.
 
     Args:
         run_dir: a training run directory (or its ``controller/`` artefact).
         seed: PRNG seed of the Monte-Carlo propagation.
-        step_every, deadline_s: :class:`jexo.propagate.realtime.RealtimeConfig` fields
-            (run the step every k-th sample; a slower step is ``late``).
+        step_every: run the step every k-th sample (``RealtimeConfig.step_every``).
+        deadline_s: a slower step is ``late`` (None: ``step_every`` sensor periods).
         **step_options: :class:`jexo.propagate.step.StepConfig` fields (``mode``,
             ``n_samples``).
     """
-    from jexo.propagate.controller import load
-    from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController
-
-    config = RealtimeConfig(step_every=step_every, deadline_s=deadline_s)
-    realtime = RealtimeController(load(run_dir, **step_options), config, seed=seed)
-    # The constructor compiles for its fresh state; the state a push returns is committed to
-    # the device, which jit compiles once more (seconds): do it now, not on sample two.
-    for t in (0.0, 1.0 / SENSOR_RATE_HZ):
-        realtime.push(np.zeros(len(RAW_COLUMNS)), t)
-    reset_realtime(realtime)
+    realtime = RealtimeController(load(run_dir, **step_options),
+                                  RealtimeConfig(step_every=step_every), seed=seed,
+                                  deadline_s=deadline_s)
+    warm_up(realtime)
     return realtime
 
 
-def reset_realtime(realtime) -> None:
-    """Start a new stream: empty window, no previous sample time, latest reference zero."""
-    from jexo.propagate.realtime import init_state
+def warm_up(realtime, seconds: float = 0.4) -> None:
+    """Run every path of the loop once (filling, stepping, late, on time), then reset.
 
+    Each path can hand the next push arguments of another type (a committed array, a weak
+    type), which jit compiles once more: seconds on a small CPU. Doing it here keeps those
+    compilations off the exoskeleton's first real samples.
+    """
+    deadline_s = realtime.deadline_s
+    n = int(seconds * SENSOR_RATE_HZ)  # more than the 300 ms window: the step runs
+    for i in range(2 * n):
+        realtime.deadline_s = 0.0 if i < n else math.inf  # late steps, then on-time ones
+        realtime.push(np.zeros(len(RAW_COLUMNS)), i / SENSOR_RATE_HZ)
+    realtime.deadline_s = deadline_s
+    reset_realtime(realtime)
+
+
+def reset_realtime(realtime) -> None:
+    """Start a new stream: empty window, no previous sample time, zero reference, no stats."""
     realtime.state = init_state(realtime.config)
     realtime._last_time = None  # RealtimeController has no public reset (yet)
+    realtime.latencies.clear()
+    realtime.deadline_misses = 0
 
 
 class _Uvicorn(uvicorn.Server):
@@ -76,8 +89,8 @@ class JexoServer:
     def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None):
         self.session = session or Session()
-        config = getattr(controller, "config", None)  # the loop's own deadline, if it has one
-        self.metrics = Metrics(deadline_s=getattr(config, "deadline", SENSOR_PERIOD_S))
+        # Count deadline misses against the loop's own deadline, where it has one.
+        self.metrics = Metrics(deadline_s=getattr(controller, "deadline_s", SENSOR_PERIOD_S))
         self.udp = UdpServer(controller, self.session, self.metrics, host, port)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

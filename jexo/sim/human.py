@@ -6,11 +6,11 @@ knee trajectories for their intent, :mod:`jexo.sim.plan`), compliant rather than
 of the intended motion (its joint accelerations ``a_int`` through the mass matrix, and ``g``
 the gravity and Coriolis load from MuJoCo's ``qfrc_bias``), as a wearer who knows their own
 legs would produce, plus a compliant feedback. The ankles (passive in the X2) are the
-wearer's: they hold the foot level with the ground (world pitch zero), which lifts the toes in
-swing (tibialis anterior) and lets the foot lie flat in stance. Human joints are stiffer in stance than in swing
-(quasi-stiffness in stance of a few Nm/rad/kg, Shamaei et al. 2013, against a compliant
-swing), so the gains of a leg rise by the factor ``s`` from 1 (unloaded) to
-``stance_gain`` (foot plate loaded with ``full_load_n``). Swing gains are of the order of the
+wearer's: they hold the foot level with the ground (world pitch zero), which lifts the toes
+in swing (tibialis anterior) and lets the foot lie flat in stance. Human joints are stiffer in
+stance than in swing (quasi-stiffness in stance of a few Nm/rad/kg, Shamaei et al. 2013,
+against a compliant swing), so the gains of a leg rise by the factor ``s`` from 1 (unloaded)
+to ``stance_gain`` (foot plate loaded with ``full_load_n``). Swing gains are of the order of the
 X2's K_S = 80 / 60 Nm/rad, so the exoskeleton's impedance visibly changes the motion.
 
 The harness. A planar biped driven by joint PD has no balance strategy, and the paper's

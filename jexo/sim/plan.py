@@ -1,9 +1,10 @@
 """Conditions for the rollout: the wearer's intent, the harness path, the therapist schedule.
 
 Everything here is numpy, run once before a sweep: the intended joint trajectories come from
-the synthetic gait generator (:func:`intent_from_synthetic`) or any (T, 4) array at 100 Hz;
+the synthetic gait generator (:func:`intent_plan`) or any (T, 4) array at 100 Hz;
 the harness path is the intended pelvis path (the trolley moves at the belt speed); the
-command schedule gives one therapist command per controller update, so a scenario can change settings mid-walk.
+command schedule gives one therapist command per controller update, so a scenario can change
+settings mid-walk.
 """
 
 from __future__ import annotations

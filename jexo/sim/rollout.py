@@ -11,8 +11,8 @@ The loop, per condition::
             sample -> 100 Hz window (linear interpolation onto the 10 ms grid)
 
 Before the window holds 300 ms, and whenever a Reference is not finite, the exo is
-transparent (K = D = 0) and the tick counts as a controller fallback, as the real-time loop
-does. A *condition* (:class:`Condition`) is all the data one loop needs: the subject's model
+transparent (K = D = 0), as the real-time loop does; the latter counts as a controller
+fallback. A *condition* (:class:`Condition`) is all the data one loop needs: the subject's model
 leaves, the terrain boxes, the plan (the wearer's intended gait and the harness path), the
 therapist's command schedule, K_S/D_S scales and a PRNG key. :func:`batch_rollout` vmaps
 over conditions and shards them over ``jax.devices()`` with a 1-D ``Mesh`` (no pmap): the same
@@ -239,7 +239,7 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
             dtheta_d=jnp.where(ok, raw.dtheta_d, 0.0),
             K=jnp.where(on, raw.K * cond.gain_scale[0], 0.0),
             D=jnp.where(on, raw.D * cond.gain_scale[1], 0.0))
-        fallback = (closed > 0) & ~ok
+        fallback = (closed > 0) & ready & ~ok  # warming up (window not full) is no fallback
         carry = (d, window, filled, prev, ref, fallback, acc, tick_i)
         carry, (tau_int, power, foot_load, root) = jax.lax.scan(
             tick, carry, None, length=cfg.ticks_per_update)

@@ -52,6 +52,8 @@ def _controller(model) -> tuple[ControllerParams, ArtefactMeta | None]:
         return load_artefact(model)
     if isinstance(model, ControllerParams):
         return model, None
+    if hasattr(model, "params") and hasattr(model, "meta"):  # a jexo.load(...) Controller
+        return model.params, model.meta
     params, meta = model
     return params, meta
 
@@ -96,7 +98,8 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
     """Metrics of a controller on ``dataset`` (meant: subjects never seen in training).
 
     Args:
-        model: a run directory, ``(params, meta)`` or ``ControllerParams``.
+        model: a run directory, a ``jexo.load`` controller, ``(params, meta)`` or
+            ``ControllerParams``.
         dataset: windows and labels to evaluate on.
         n_samples: Monte-Carlo samples per window for the full chain.
         max_windows: evaluate a random subset of this many windows (None: all).

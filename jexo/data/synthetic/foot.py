@@ -14,6 +14,7 @@ import numpy as np
 
 HEEL_BACK_FOOT_LENGTHS = 0.19
 BALL_FRONT_FOOT_LENGTHS = 0.51
+HEEL_RISE_EXPONENT = 1.5  # the heel rises quickly once the other foot has landed
 
 
 def rotate(x, z, angle):
@@ -49,6 +50,7 @@ def stance_pitch(phase, strike_pitch, foot_flat, heel_off, stance, toe_off_pitch
     landing = strike_pitch * (1.0 - u) ** 2
     d_landing = np.where(phase < foot_flat, -2.0 * strike_pitch * (1.0 - u) / foot_flat, 0.0)
     w = np.clip((phase - heel_off) / (stance - heel_off), 0.0, 1.0)
-    rise = -toe_off_pitch * w**2
-    d_rise = np.where(phase > heel_off, -2.0 * toe_off_pitch * w / (stance - heel_off), 0.0)
+    rise = -toe_off_pitch * w**HEEL_RISE_EXPONENT
+    d_rise = np.where(phase > heel_off, -HEEL_RISE_EXPONENT * toe_off_pitch
+                      * w ** (HEEL_RISE_EXPONENT - 1) / (stance - heel_off), 0.0)
     return landing + rise, d_landing + d_rise

@@ -21,9 +21,9 @@ from jexo.data.synthetic.foot import ankle_offset, stance_pitch
 from jexo.data.synthetic.plan import Plan
 from jexo.data.synthetic.subjects import Subject
 
-REACH = 0.9998  # fraction of the straight leg the hip may use
-IK_SMOOTHING_M = 0.0015  # width of the soft saturation of the leg length in IK
-SWING_ALLOWANCE_M = 0.5  # how far a swinging leg's reach limit opens mid-swing
+REACH = 0.99995  # fraction of the straight leg the hip may use
+IK_SMOOTHING_M = 0.0007  # width of the soft saturation of the leg length in IK
+SWING_ALLOWANCE_M = 0.15  # how far a swinging leg's reach limit opens mid-swing
 RELEASE = 0.92  # stance fraction from which a leg's reach limit starts to open
 TRUNK_SWAY_RAD = np.radians(1.2)  # trunk pitch oscillation, twice per stride
 
@@ -147,9 +147,8 @@ def _leg_reach(subject: Subject, knee):
 def _stance_knee(plan: Plan, i, progress):
     """Stance knee flexion profile over stance progress in [0, 1] (cosine-eased keyframes)."""
     keys_u = np.array([0.0, 0.25, 0.6, 0.82, 1.0])
-    mid = plan.knee_midstance[i]
-    vals = np.stack([plan.knee_contact[i], plan.knee_loading[i], mid,
-                     mid + 0.05 * (plan.knee_late[i] - mid), plan.knee_late[i]])
+    vals = np.stack([plan.knee_contact[i], plan.knee_loading[i], plan.knee_midstance[i],
+                     plan.knee_pre_swing[i], plan.knee_late[i]])
     seg = np.clip(np.searchsorted(keys_u, progress, side="right") - 1, 0, len(keys_u) - 2)
     u = (progress - keys_u[seg]) / (keys_u[seg + 1] - keys_u[seg])
     w = 0.5 - 0.5 * np.cos(np.pi * np.clip(u, 0, 1))
@@ -168,7 +167,7 @@ def pelvis_z(plan: Plan, subject: Subject, xp, ankles, states) -> np.ndarray:
         d = _leg_reach(subject, _stance_knee(plan, st["step"], progress))
         dx = xp - ax
         heights.append(az + np.sqrt(np.maximum(d * d - dx * dx, 1e-4)))
-        weights.append(np.where(st["stance"], np.sin(np.pi * progress) ** 2 + 1e-9, 0.0))
+        weights.append(np.where(st["stance"], np.sin(np.pi * progress) + 1e-9, 0.0))
         reach = REACH * (subject.thigh_length_m + subject.shank_length_m)
         # A leg limits the hip in stance; the limit opens smoothly from just before toe-off
         # (the foot may leave a little early) and closes again before landing, so the hip

@@ -37,6 +37,7 @@ TREADMILL_SPEEDS_M_S = (0.14, 0.19)  # the paper's online test (Sec. III)
 OVERGROUND_SPEEDS_M_S = (0.35, 0.6, 0.85, 1.1, 1.3)
 TRIAL_KINDS = ("treadmill", "level", "ramp", "stairs", "mixed")
 TRIAL_SHARE = (0.25, 0.25, 0.2, 0.2, 0.1)  # of each condition's walking time
+MIN_TRIALS = (2, 1, 2, 2, 1)  # both treadmill speeds; ramps and stairs up and down
 
 
 @dataclass(frozen=True)
@@ -65,15 +66,16 @@ def _stairs_trial(rng, riser, approach_speed):
 def protocol(rng: np.random.Generator, seconds: float) -> list[TrialSpec]:
     """The trials of one subject in one controller condition, about ``seconds`` long."""
     specs: list[TrialSpec] = []
-    for kind, share in zip(TRIAL_KINDS, TRIAL_SHARE, strict=True):
+    for kind, share, least in zip(TRIAL_KINDS, TRIAL_SHARE, MIN_TRIALS, strict=True):
         budget = share * seconds
-        used = 0.0
-        while used < budget - 5.0 or not any(s.name.startswith(kind) for s in specs):
-            n = sum(s.name.startswith(kind) for s in specs) + 1
+        used, n = 0.0, 0
+        while used < budget - 5.0 or n < least:
+            n += 1
             name = f"{kind}{n:02d}"
             if kind == "treadmill":
                 speed = float(TREADMILL_SPEEDS_M_S[(n - 1) % 2])
-                spec = TrialSpec(name, "level", (Segment(min(60.0, budget), LEVEL, speed),),
+                duration = float(np.clip(budget / least, 12.0, 60.0))  # >= 4 slow strides
+                spec = TrialSpec(name, "level", (Segment(duration, LEVEL, speed),),
                                  speed_m_s=speed)
             elif kind == "level":
                 speed = float(rng.choice(OVERGROUND_SPEEDS_M_S) * rng.uniform(0.95, 1.05))
@@ -84,7 +86,7 @@ def protocol(rng: np.random.Generator, seconds: float) -> list[TrialSpec]:
                 speed = float(rng.uniform(0.5, 1.0))
                 spec = TrialSpec(name, "ramp_up" if incline > 0 else "ramp_down",
                                  (Segment(3.0, LEVEL, speed),
-                                  Segment(min(20.0, budget), ramp(incline), speed),
+                                  Segment(min(20.0, budget / least), ramp(incline), speed),
                                   Segment(3.0, LEVEL, speed)), speed_m_s=speed,
                                  incline_deg=incline)
             elif kind == "stairs":

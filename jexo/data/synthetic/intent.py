@@ -33,7 +33,7 @@ from jexo.data.synthetic.terrain import Segment
 _PATH_POINTS = 101
 GRID_RATE_HZ = 1000.0
 GRID_PAD_S = 1.0
-SMOOTHING_S = 0.008  # Gaussian sigma applied to the planned joint angles
+SMOOTHING_S = 0.012  # Gaussian sigma applied to the planned joint angles
 _SMOOTHED = ("hip_l", "hip_r", "knee_l", "knee_r", "trunk", "pelvis_x", "pelvis_z")
 _INTERPOLATED = ("ankle_x_l", "ankle_z_l", "ankle_x_r", "ankle_z_r")
 

@@ -6,13 +6,16 @@ Level walking (numbers for a 1.74 m adult; lengths scale with height):
   length and cadence share the speed increase roughly 60/40 (Grieve & Gear 1966; Kirtley et
   al. 1985). At the exoskeleton treadmill speeds of 0.14 / 0.19 m/s this gives 0.17 /
   0.20 m steps and 2.6 / 2.2 s strides (the paper's 300 strides in 15 min: ~3 s).
-- Stance 61 % of the stride at 1.35 m/s, rising towards 70 % at the slowest speeds, i.e.
-  double support from ~22 % to ~40 % (Perry & Burnfield, Gait Analysis, 2010; Hebenstreit et
-  al. 2015 report the same trend with speed).
-- Stance knee flexion (loading response) ~18 deg at 1.35 m/s, smaller when slow; foot
-  strike angle ~22 deg and heel rise at toe-off ~45 deg at normal speed, less when slow.
+- Stance 62 % of the stride at 1.35 m/s, rising to ~69 % at 0.14 m/s, i.e. double
+  support from ~24 % to ~38 % (Perry & Burnfield, Gait Analysis, 2010: 60-62 % stance at
+  normal speed, longer double support when slow).
+- Stance knee flexion (loading response) ~18 deg at 1.35 m/s, smaller when slow, and
+  ~35 deg at toe-off; foot strike angle ~22 deg, heel rise from ~50 % of the stride to
+  ~52 deg at toe-off at normal speed, less when slow; ankle clearance 12 cm (the
+  recording: 13 cm).
 Ramps (McIntosh et al. 2006, inclines 0-10 deg): uphill lands with more hip and knee
-flexion and more trunk lean; downhill with more stance knee flexion (loading response).
+flexion, an earlier heel rise and more trunk lean; downhill with more stance knee flexion
+(loading response) and a flatter foot strike.
 Stairs (Riener et al. 2002; Protopapadaki et al. 2007; McFadyen & Winter 1988): stance
 ~64 % (ascent) / ~62 % (descent), flat or fore-foot landing, knee flexed ~55-65 deg at
 contact in ascent, extended at contact and flexing through stance in descent.
@@ -47,6 +50,7 @@ class StepNorms:
     knee_contact: float  # stance knee flexion at contact, loading response, mid-stance
     knee_loading: float
     knee_midstance: float
+    knee_pre_swing: float  # stance knee at 82 % of stance (~ the other foot's landing)
     knee_late: float  # stance knee at toe-off (the trailing leg)
     lean: float  # trunk lean added by speed and terrain
     swing_peak: float  # swing fraction at which the foot is highest
@@ -87,10 +91,11 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
         knee_contact=math.radians(2.0 + 2.0 * rel + 0.8 * up + 0.3 * down),
         knee_loading=math.radians(5.0 + 13.0 * rel + 0.5 * up + 1.5 * down),
         knee_midstance=math.radians(3.0 + 0.5 * up + 1.0 * down),
+        knee_pre_swing=math.radians(4.5 + 1.0 * rel + 1.0 * down),
         knee_late=math.radians(12.0 + 23.0 * rel + 1.0 * down),
         lean=math.radians(2.0 * rel + 0.5 * up - 0.2 * down),
         swing_peak=0.3,
-        swing_x_lag=0.04,
+        swing_x_lag=0.08,
         swing_x_lag_peak=0.65,
         pelvis_lead=0.48,
         speed_modulation=0.10 * rel,
@@ -112,7 +117,7 @@ def _stairs(subject: Subject, segment: Segment) -> StepNorms:
             toe_off_pitch=math.radians(28.0), foot_flat=0.06, heel_off=0.45,
             knee_contact=math.radians(50.0 + 60.0 * (riser - 0.15) / size),
             knee_loading=math.radians(53.0 + 60.0 * (riser - 0.15) / size),
-            knee_midstance=math.radians(8.0),
+            knee_midstance=math.radians(8.0), knee_pre_swing=math.radians(12.0),
             knee_late=math.radians(40.0), lean=math.radians(6.0),
             swing_peak=0.45, swing_x_lag=0.25, swing_x_lag_peak=0.4, pelvis_lead=0.30,
             speed_modulation=0.0)
@@ -121,7 +126,8 @@ def _stairs(subject: Subject, segment: Segment) -> StepNorms:
         clearance=riser + 0.5 * lift, strike_pitch=math.radians(-18.0),
         toe_off_pitch=math.radians(18.0), foot_flat=0.10, heel_off=0.45,
         knee_contact=math.radians(8.0), knee_loading=math.radians(25.0),
-        knee_midstance=math.radians(35.0), knee_late=math.radians(70.0),
-        lean=math.radians(1.0), swing_peak=0.2, swing_x_lag=-0.15, swing_x_lag_peak=0.4,
+        knee_midstance=math.radians(40.0), knee_pre_swing=math.radians(60.0),
+        knee_late=math.radians(80.0),
+        lean=math.radians(1.0), swing_peak=0.15, swing_x_lag=-0.25, swing_x_lag_peak=0.4,
         pelvis_lead=0.6,
         speed_modulation=0.0)

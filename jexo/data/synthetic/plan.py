@@ -10,7 +10,7 @@ heel strike (the paper's landing step length) is the intended one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -46,6 +46,7 @@ class Plan:
     knee_contact: np.ndarray
     knee_loading: np.ndarray
     knee_midstance: np.ndarray
+    knee_pre_swing: np.ndarray
     knee_late: np.ndarray
     lean: np.ndarray
     swing_peak: np.ndarray
@@ -61,8 +62,8 @@ class Plan:
 
 _NORM_FIELDS = ("step_length", "stance", "clearance", "strike_pitch", "toe_off_pitch",
                 "foot_flat", "heel_off", "knee_contact", "knee_loading", "knee_midstance",
-                "knee_late", "lean", "swing_peak", "swing_x_lag", "swing_x_lag_peak", "pelvis_lead",
-                "speed_modulation")
+                "knee_pre_swing", "knee_late", "lean", "swing_peak", "swing_x_lag",
+                "swing_x_lag_peak", "pelvis_lead", "speed_modulation")
 
 
 def segment_starts(segments: list[Segment]) -> np.ndarray:
@@ -101,7 +102,7 @@ def plan_steps(subject: Subject, segments: list[Segment], rng: np.random.Generat
     cols = {f: np.array([r[f] for r in rows]) for f in _NORM_FIELDS}
     # The stance leg prepares the next step: it lowers the body for a step down (stairs
     # descent) and extends for a step up, so its late-stance knee follows the next step.
-    for f in ("knee_midstance", "knee_late"):
+    for f in ("knee_midstance", "knee_pre_swing", "knee_late"):
         cols[f][:-1] = cols[f][1:]
     strike = np.array(times)
     segment = np.array(seg_index)
@@ -145,7 +146,3 @@ def _place_footholds(subject, segments, segment, strike, stride_time, slope, col
     rise[0] = 0.0
     return x, np.cumsum(rise) + h_a
 
-
-def plan_table(plan: Plan) -> dict[str, np.ndarray]:
-    """The plan as a dict of arrays (for inspection and tests)."""
-    return {f.name: getattr(plan, f.name) for f in fields(plan)}

@@ -16,6 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from jexo.data.kinematics import ankle_position
+from jexo.data.log import Trial, validate_sidecar
+from jexo.data.pipeline import process_trial
+from jexo.data.synthetic.generate import TrialSpec, generate_trial
+from jexo.data.synthetic.intent import intended_gait
+from jexo.data.synthetic.terrain import LEVEL, Segment, ramp, stairs
 
 CYCLE_POINTS = 101
 
@@ -115,10 +120,6 @@ def generated_cycles(subjects, segments, seed: int, controller: str = "transpare
     (mean over subjects), the stride time, toe-off, contralateral heel strike and double
     support as percentages of the stride.
     """
-    from jexo.data.log import Trial, validate_sidecar
-    from jexo.data.pipeline import process_trial
-    from jexo.data.synthetic.generate import TrialSpec, generate_trial
-
     curves = {f"{j}_{s}": [] for j in ("hip", "knee") for s in "lr"}
     strides, toe_off, contra, double = [], [], [], []
     spec = TrialSpec("realism", segments[0].terrain.condition, tuple(segments))
@@ -160,8 +161,6 @@ def _contact(load: np.ndarray, fraction: float = 0.02) -> np.ndarray:
 def level_report(reference_path, subjects, seed: int, speed_m_s: float = 1.35,
                  duration_s: float = 25.0) -> dict:
     """Generated level walking at ``speed_m_s`` against the real recording: the figures."""
-    from jexo.data.synthetic.terrain import LEVEL, Segment
-
     real = load_reference(reference_path)
     gen = generated_cycles(subjects, [Segment(duration_s, LEVEL, speed_m_s)], seed)
     report = {"real_stride_time_s": real["stride_time_s"], "real_speed_m_s": real["speed_m_s"],
@@ -179,10 +178,8 @@ def level_report(reference_path, subjects, seed: int, speed_m_s: float = 1.35,
 
 
 def terrain_rom(subjects, seed: int) -> dict:
-    """Hip and knee range of motion [deg] on stairs and ramps (cohort medians)."""
-    from jexo.data.synthetic.intent import intended_gait
-    from jexo.data.synthetic.terrain import LEVEL, Segment, ramp, stairs
-
+    """Hip and knee on stairs and ramps [deg], cohort medians: range of motion, the angles at
+    heel strike (``*_contact``) and the knee's loading-response peak (``knee_loading``)."""
     cases = {"level": Segment(20.0, LEVEL, 1.0),
              "stairs_up": Segment(12.0, stairs(0.18), 0.5),
              "stairs_down": Segment(12.0, stairs(-0.18), 0.55),
@@ -190,7 +187,8 @@ def terrain_rom(subjects, seed: int) -> dict:
              "ramp_down_10deg": Segment(20.0, ramp(-10.0), 1.0)}
     out = {}
     for name, segment in cases.items():
-        roms = {"hip": [], "knee": [], "knee_loading": []}
+        roms = {"hip": [], "knee": [], "knee_loading": [], "hip_contact": [],
+                "knee_contact": []}
         for k, subject in enumerate(subjects):
             g = intended_gait(subject, [segment], 200.0, seed + k)
             hs = g["heel_strikes"]["l"]
@@ -198,6 +196,7 @@ def terrain_rom(subjects, seed: int) -> dict:
             for joint in ("hip", "knee"):
                 curve = cycle_average(g["time"], g[f"{joint}_l"], hs)
                 roms[joint].append(np.degrees(np.ptp(curve)))
+                roms[f"{joint}_contact"].append(np.degrees(curve[0]))
                 if joint == "knee":
                     roms["knee_loading"].append(np.degrees(curve[:25].max()))
         out[name] = {k: float(np.median(v)) for k, v in roms.items()}

@@ -89,8 +89,11 @@ def foot_loads(t, motion: dict, events: dict, mass_kg: float, rng,
     """
     z = motion["pelvis_z"]
     accel = np.gradient(np.gradient(z, t), t)
-    accel = np.convolve(accel, np.ones(9) / 9, mode="same")  # soft tissue, shoes, plates
-    total = (mass_kg + EXO_MASS_KG) * np.clip(GRAVITY + accel, 0.3 * GRAVITY, None)
+    # The centre of mass moves more smoothly than the pelvis (trunk, arms, soft tissue,
+    # shoes): average over ~60 ms and keep the load within walking's 0.6-1.6 body weights.
+    width = max(1, int(0.06 / np.median(np.diff(t))))
+    accel = np.convolve(accel, np.ones(width) / width, mode="same")
+    total = (mass_kg + EXO_MASS_KG) * (GRAVITY + np.clip(accel, -0.4 * GRAVITY, 0.6 * GRAVITY))
     share = {s: motion[f"contact_{s}"].astype(np.float64) for s in names.SIDES}
     for side, other in (("l", "r"), ("r", "l")):
         toe_offs = events["toe_offs"][other]
@@ -102,7 +105,7 @@ def foot_loads(t, motion: dict, events: dict, mass_kg: float, rng,
             u = (t[a:b] - strike) / (toe_offs[k] - strike)
             # The landing foot takes the load quickly (heel-strike loading), the trailing
             # foot sheds it more gradually (push-off) until toe-off.
-            landing, trailing = 1.0 - (1.0 - u) ** 3, 1.0 - u
+            landing, trailing = 1.0 - (1.0 - u) ** 6, 1.0 - u
             share[side][a:b] = landing / (landing + trailing)
             share[other][a:b] = trailing / (landing + trailing)
     out = {}

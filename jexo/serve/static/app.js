@@ -163,7 +163,7 @@ function draw() {
     const x = (t) => w * (1 - (now - t) / HISTORY_S), y = (v) => h * (hi - v) / (hi - lo);
     ctx.fillStyle = "#6b7280"; ctx.font = "11px system-ui";
     ctx.fillText(hi.toFixed(1), 2, 11); ctx.fillText(lo.toFixed(1), 2, h - 3);
-    ctx.fillText(`−${HISTORY_S} s`, 44, h - 3); ctx.fillText("now", w - 24, h - 3);
+    ctx.fillText(`−${HISTORY_S} s`, 60, h - 3); ctx.fillText("now", w - 24, h - 3);
     if (lo < 0 && hi > 0) {  // the zero line
       ctx.fillRect(0, y(0), w, 0.5);
     }

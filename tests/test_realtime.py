@@ -1,0 +1,163 @@
+"""The real-time loop: resampling against numpy on the same samples, fallbacks, step rate.
+
+The pure-function tests drive ``serve_step`` with a ``lax.scan`` over samples (as an MJX
+rollout does) and a cheap stand-in ``step_fn`` that copies parts of the window it receives
+into the Reference, so the test sees exactly which window the controller got.
+"""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from propagate_fixtures import random_params
+
+from jexo.data.channels import compute_channels
+from jexo.propagate.command import neutral_command
+from jexo.propagate.controller import Controller
+from jexo.propagate.realtime import (
+    BAD_SENSOR,
+    OK,
+    RAW_COLUMNS,
+    SENSOR_GAP,
+    WINDOW_FILLING,
+    RealtimeConfig,
+    RealtimeController,
+    Sample,
+    init_state,
+    ordered_window,
+    serve_step,
+)
+from jexo.propagate.step import Reference
+
+K_FAKE, D_FAKE = 10.0, 1.0
+
+
+def fake_step(window, command, key):
+    """theta_d = newest grid point's joint angles, dtheta_d = oldest point's; K, D fixed."""
+    return Reference(window.mean(0)[:12], jnp.ones(12), window[-1, :4], window[0, :4],
+                     jnp.full(4, K_FAKE), jnp.full(4, D_FAKE))
+
+
+def stream(n=400, seed=0, drop=0.05):
+    """Jittery ~333 Hz samples of smooth signals: times (n,) float64, values (n, 15)."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.0025, 0.0035, n + int(n * drop) + 5)) + 12.345
+    t = np.sort(rng.choice(t, n, replace=False))  # drop random samples
+    phase = 2 * np.pi * 1.0 * t
+    values = np.stack([a * np.sin(phase * f + p) + o for a, f, p, o in
+                       rng.uniform([0.1, 0.5, 0, 0.2], [0.5, 1.5, 6, 0.4], (15, 4))], axis=1)
+    return t, values.astype(np.float32)
+
+
+def run(t, values, config=None):
+    """Feed all samples through jitted serve_step in a scan: final state, per-tick outputs."""
+    config = RealtimeConfig() if config is None else config
+    dt = np.diff(t, prepend=t[0]).astype(np.float32)
+    serve = partial(serve_step, step_fn=fake_step, config=config)
+
+    def body(state, sample):
+        state, ref = serve(state, sample, neutral_command(), jax.random.key(0))
+        return state, (ref, state.status, state.counters.steps)
+
+    return jax.jit(lambda s, x: jax.lax.scan(body, s, x))(
+        init_state(config), Sample(jnp.asarray(dt), jnp.asarray(values)))
+
+
+def direct_window(t, values, upto=None):
+    """numpy: resample the same samples onto the 100 Hz grid, channels, last 30 points."""
+    t, values = t[:upto], values[:upto]
+    grid = t[0] + np.arange(int(np.floor((t[-1] - t[0]) * 100 + 1e-9)) + 1) / 100
+    raw = {c: np.interp(grid, t, values[:, j].astype(np.float64))
+           for j, c in enumerate(RAW_COLUMNS)}
+    return compute_channels(raw)[-30:], len(grid)
+
+
+def test_resampling_matches_direct_resampling_of_the_same_samples():
+    t, values = stream()
+    state, _ = run(t, values)
+    want, n_grid = direct_window(t, values)
+    np.testing.assert_allclose(ordered_window(state), want, atol=2e-5)
+    assert int(state.counters.grid_points) == n_grid
+
+
+def test_fallback_until_the_window_is_full():
+    t, values = stream(seed=1)
+    _, (refs, status, steps) = run(t, values)
+    first_full = int(np.searchsorted(t, t[0] + 0.29 - 1e-9))  # the sample completing point 30
+    assert np.all(np.asarray(status[:first_full]) == WINDOW_FILLING)
+    assert np.all(np.asarray(refs.K[:first_full]) == 0) and np.all(refs.D[:first_full] == 0)
+    assert np.all(np.asarray(status[first_full:]) == OK)
+    assert np.all(np.asarray(refs.K[first_full:]) == K_FAKE)
+    assert int(steps[first_full]) == 1
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 5.0])  # 5 rad hip: beyond the joint range
+def test_bad_sample_falls_back_for_that_tick_only(bad):
+    t, values = stream(seed=2)
+    values[200, 0] = bad
+    state, (refs, status, _) = run(t, values)
+    assert int(status[200]) == BAD_SENSOR and np.all(np.asarray(refs.K[200]) == 0)
+    assert int(status[199]) == OK and int(status[201]) == OK
+    assert int(state.counters.rejected) == 1
+    keep = np.arange(len(t)) != 200  # the window is as if that sample had been dropped
+    np.testing.assert_allclose(ordered_window(state), direct_window(t[keep], values[keep])[0],
+                               atol=2e-5)
+
+
+def test_long_gap_restarts_the_window():
+    t, values = stream(seed=3, drop=0.0)
+    gap = (t > t[0] + 0.6) & (t < t[0] + 0.7)  # 100 ms without samples > max_gap_s
+    t, values = t[~gap], values[~gap]
+    after = int(np.argmax(t > t[0] + 0.7))
+    _, (refs, status, _) = run(t, values)
+    assert int(status[after - 1]) == OK and int(status[after]) == SENSOR_GAP
+    refill = int(np.searchsorted(t, t[after] + 0.29 - 1e-9))
+    assert np.all(np.asarray(status[after + 1:refill]) == WINDOW_FILLING)
+    assert np.all(np.asarray(refs.K[after:refill]) == 0)
+    assert np.all(np.asarray(status[refill:]) == OK)
+
+
+@pytest.mark.parametrize("every", [1, 3, 7])
+def test_reference_updates_at_the_configured_rate(every):
+    t, values = stream(seed=4)
+    _, (refs, status, steps) = run(t, values, RealtimeConfig(step_every=every))
+    steps = np.asarray(steps)
+    stepped = np.flatnonzero(np.diff(steps, prepend=0) > 0)
+    assert np.all(np.diff(stepped) == every)
+    assert stepped[0] == int(np.searchsorted(t, t[0] + 0.29 - 1e-9))
+    # Between steps the reference holds: theta_d only changes on step ticks.
+    theta = np.asarray(refs.theta_d)
+    changed = np.flatnonzero(np.any(np.diff(theta, axis=0) != 0, axis=1)) + 1
+    assert set(changed) <= set(stepped)
+
+
+def test_realtime_controller_drives_the_real_step():
+    controller = Controller.from_params(random_params(0), mode="sigma")
+    rt = RealtimeController(controller, RealtimeConfig(step_every=2), deadline_s=10.0)
+    t, values = stream(seed=5, n=140)
+    ticks, stepped_window = [], None
+    for ti, v in zip(t, values, strict=True):
+        ticks.append(rt.push(dict(zip(RAW_COLUMNS, v, strict=True)), ti))
+        if ticks[-1].stepped:
+            stepped_window, stepped_tick = ordered_window(rt.state), ticks[-1]
+    statuses = [tick.status for tick in ticks]
+    first_ok = statuses.index("ok")
+    assert set(statuses[:first_ok]) == {"window_filling"} and ticks[first_ok].stepped
+    assert all(np.all(tick.reference.K == 0) for tick in ticks[:first_ok])
+    want = controller.step(stepped_window)  # the last step saw exactly this window
+    np.testing.assert_allclose(stepped_tick.reference.theta_d, want.theta_d, atol=1e-5)
+    np.testing.assert_allclose(stepped_tick.reference.K, want.K, atol=1e-4)
+    np.testing.assert_allclose(ticks[-1].reference.K, want.K, atol=1e-4)  # held until next
+    # A step slower than the deadline: transparent ("late") from it until the next step.
+    rt.deadline_s = 0.0
+    late = [rt.push(dict(zip(RAW_COLUMNS, values[-1], strict=True)), t[-1] + 0.003 * (i + 1))
+            for i in range(4)]
+    first_late = [tick.stepped for tick in late].index(True)
+    assert [tick.status for tick in late[first_late:]] == ["late"] * (4 - first_late)
+    assert all(np.all(tick.reference.K == 0) for tick in late[first_late:])
+    stats = rt.stats()
+    assert stats["samples"] == 144 and stats["deadline_misses"] >= 4 and stats["p50_ms"] > 0
+    missing = rt.push({"hip_l": 0.1}, t[-1] + 0.02)  # missing columns count as NaN
+    assert missing.status == "bad_sensor" and np.all(missing.reference.K == 0)
