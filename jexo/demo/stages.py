@@ -35,10 +35,12 @@ def prepare_output(out: Path, *, force: bool) -> None:
 
 
 def run_stage(out: Path, name: str, params: dict, body: Callable[[Path], dict], *,
-              force: bool = False, log: Callable[[str], None] = print) -> tuple[Path, dict]:
+              force: bool = False, log: Callable[[str], None] = print
+              ) -> tuple[Path, dict, bool]:
     """Run ``body(stage_dir) -> summary`` unless a finished stage with ``params`` exists.
 
-    Returns the stage directory and the stage's summary (stored in its marker).
+    Returns the stage directory, the stage's summary (stored in its marker) and whether
+    the stage ran now (False: reused).
     """
     final = Path(out) / name
     marker = final / "stage.json"
@@ -46,7 +48,7 @@ def run_stage(out: Path, name: str, params: dict, body: Callable[[Path], dict], 
         record = json.loads(marker.read_text())
         if record.get("params") == params:
             log(f"[{name}] reusing {final} (finished {record['finished']})")
-            return final, record["summary"]
+            return final, record["summary"], False
         log(f"[{name}] parameters changed; running again")
     partial = Path(out) / f"{name}.partial"
     if partial.exists():
@@ -62,4 +64,4 @@ def run_stage(out: Path, name: str, params: dict, body: Callable[[Path], dict], 
         shutil.rmtree(final)
     partial.rename(final)
     log(f"[{name}] done in {seconds:.1f} s")
-    return final, summary
+    return final, summary, True

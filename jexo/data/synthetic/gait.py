@@ -72,7 +72,9 @@ def swing_ankle(plan: Plan, subject: Subject, i, j, phase, lift):
     scale0, scale1 = duration / T_i, duration / T_j  # d/d phase -> d/d s
     x = _hermite5(s, x0, x1, vx0 * scale0, vx1 * scale1)
     x = x - plan.swing_x_lag[i] * (x1 - x0) * _bump(s, plan.swing_x_lag_peak[i])
-    z = _hermite5(s, z0, z1, vz0 * scale0, vz1 * scale1) + lift * _bump(s, plan.swing_peak[i])
+    # Going down, the foot drops early (a warp of the height's timing, ends unchanged).
+    s_z = s + plan.swing_z_lead[i] * 16.0 * s * s * (1 - s) ** 2
+    z = _hermite5(s_z, z0, z1, vz0 * scale0, vz1 * scale1) + lift * _bump(s, plan.swing_peak[i])
     return x, z
 
 

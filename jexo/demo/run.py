@@ -1,0 +1,133 @@
+"""``jexo demo``: the paper's whole study replayed on virtual subjects, as cached stages.
+
+1. cohort: 9 virtual subjects (7 training + 2 validation), both controller conditions,
+   level walking, ramps and stairs; 2 external subjects for the online test (paper design).
+2. train: FEM and CPM ensembles (CPU-sized preset; the paper-size one on a GPU or asked for).
+3. evaluate: feature MAE, CPM R^2 and calibration on the validation subjects and on the
+   external subjects (never seen in training).
+4. closed_loop: the paper's Fig. 2 protocol in MJX for the external subjects.
+5. report: ``report.md`` with the figures and one table of paper numbers beside ours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from jexo.demo.stages import prepare_output, run_stage
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """Sizes of the demo; ``quick()`` shrinks everything but keeps the same pipeline."""
+
+    subjects: int = 9  # paper: 9 participants (7 training + 2 validation)
+    external_subjects: int = 2  # paper: 2 new users for the online test
+    minutes: float = 4.0  # walking per subject, shared by the two controller conditions
+    train_preset: str = "cpu"
+    eval_windows: int = 3000
+    eval_samples: int = 64
+    sim_segment_s: float = 6.0  # simulated seconds per protocol segment
+    seed: int = 0
+
+    @classmethod
+    def quick(cls) -> DemoConfig:
+        return cls(minutes=1.5, train_preset="tiny", eval_windows=800, eval_samples=32,
+                   sim_segment_s=3.0)
+
+
+def run_demo(out: str | Path, config: DemoConfig, *, force: bool = False,
+             rerun: bool = False, log=print) -> dict:
+    """Run (or resume) every stage into ``out``; returns the report's headline numbers."""
+    out = Path(out)
+    prepare_output(out, force=force)
+    again = rerun  # once a stage runs again, every later stage does too
+
+    def stage(name, params, body):
+        nonlocal again
+        path, summary, ran = run_stage(out, name, params, body, force=again, log=log)
+        again = again or ran
+        return path, summary
+
+    cohort_params = {"subjects": config.subjects, "external": config.external_subjects,
+                     "minutes": config.minutes, "seed": config.seed}
+    cohort, _ = stage("cohort", cohort_params, lambda d: _cohort(d, config))
+    run_dir, train_summary = stage("train", {"preset": config.train_preset, **cohort_params},
+                                   lambda d: _train(d, cohort / "train", config))
+    _, eval_summary = stage("evaluate", {"windows": config.eval_windows,
+                                         "samples": config.eval_samples, **cohort_params},
+                            lambda d: _evaluate(d, run_dir, cohort, train_summary, config))
+    _, loop_summary = stage("closed_loop", {"segment_s": config.sim_segment_s, **cohort_params},
+                            lambda d: _closed_loop(d, run_dir, config))
+    from jexo.demo.report import write_report
+
+    report = write_report(out, train_summary, eval_summary, loop_summary)
+    log(f"[report] wrote {report}")
+    return {"report": str(report), "train": train_summary, "evaluate": eval_summary,
+            "closed_loop": loop_summary}
+
+
+def _cohort(stage_dir: Path, config: DemoConfig) -> dict:
+    from jexo.data.synthetic.generate import generate_cohort
+
+    train = generate_cohort(stage_dir / "train", config.subjects, seed=config.seed,
+                            minutes=config.minutes, progress=_dots("cohort"))
+    external = generate_cohort(stage_dir / "external", config.external_subjects,
+                               seed=config.seed + 1000, minutes=config.minutes / 2,
+                               progress=_dots("external"))
+    print()
+    return {"train_trials": len(train), "external_trials": len(external)}
+
+
+def _train(stage_dir: Path, data: Path, config: DemoConfig) -> dict:
+    from jexo.data.dataset import load_dataset
+    from jexo.models.artefact import save_artefact
+    from jexo.train.config import preset
+    from jexo.train.fit import train_controller
+
+    dataset = load_dataset(data)
+    params, meta, report = train_controller(dataset, preset(config.train_preset),
+                                            log_path=stage_dir / "train_log.jsonl")
+    meta.provenance["data"] = f"jexo demo synthetic cohort (seed {config.seed})"
+    save_artefact(stage_dir, params, meta)
+    (stage_dir / "train_report.json").write_text(json.dumps(report, indent=1) + "\n")
+    return {"seconds": report["seconds"], "windows": len(dataset),
+            "validation_subjects": report["validation_subjects"],
+            "fem_epochs": report["fem"]["epochs"], "cpm_epochs": report["cpm"]["epochs"]}
+
+
+def _evaluate(stage_dir: Path, run_dir: Path, cohort: Path, train: dict,
+              config: DemoConfig) -> dict:
+    from jexo.data.dataset import load_dataset
+    from jexo.train.evaluate import evaluate
+
+    results = {}
+    validation = load_dataset(cohort / "train")
+    validation = validation.select(validation.subject_rows(train["validation_subjects"]))
+    for name, data in (("validation", validation),
+                       ("external", load_dataset(cohort / "external"))):
+        result = evaluate(run_dir, data, n_samples=config.eval_samples,
+                          max_windows=config.eval_windows, seed=config.seed,
+                          plots=stage_dir / name)
+        (stage_dir / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
+        results[name] = {k: result[k] for k in ("fem_mae", "phase_error_pct", "cpm_r2",
+                                                "calibration", "plots") if k in result}
+    return {**results}
+
+
+def _closed_loop(stage_dir: Path, run_dir: Path, config: DemoConfig) -> dict:
+    from jexo.sim.protocol import run_protocol
+
+    return run_protocol(run_dir, stage_dir,
+                                           subjects=config.external_subjects,
+                                           seed=config.seed + 1000,
+                                           segment_s=config.sim_segment_s)
+
+
+def _dots(label: str):
+    def progress(paths):
+        print(f"\r[{label}] wrote {len(paths)} trials of one subject/condition", end="",
+              flush=True)
+
+    return progress
