@@ -85,7 +85,10 @@ def _plot(report: dict, path: str) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle("Level walking at 1.35 m/s: synthetic cohort vs real recording (LocoMuJoCo)")
-    fig.tight_layout()
+    fig.text(0.5, 0.005, "generated hip: thigh relative to the (forward-leaning) backpack, as the "
+             "X2 measures it; real hip: relative to the pelvis. Offsets are not compared.",
+             ha="center", fontsize=7, color="0.35")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
 

@@ -38,17 +38,59 @@ def _fns(impl):
     return fused.ensemble_fns(impl)
 
 
+def _numpy_bilstm(x, w_in, w_rec, b):
+    """Textbook bidirectional LSTM in float64, one net: x (T, I) -> (T, 2H)."""
+    steps, hidden = x.shape[0], w_rec.shape[1]
+    sig = lambda z: 1.0 / (1.0 + np.exp(-z))  # noqa: E731
+    out = np.zeros((steps, 2 * hidden))
+    for d, order in enumerate([range(steps), reversed(range(steps))]):
+        h, c = np.zeros(hidden), np.zeros(hidden)
+        for t in order:
+            z = x[t] @ w_in[d] + h @ w_rec[d] + b[d]
+            i, f, g, o = np.split(z, 4)
+            c = sig(f) * c + sig(i) * np.tanh(g)
+            h = sig(o) * np.tanh(c)
+            out[t, d * hidden:(d + 1) * hidden] = h
+    return out
+
+
+def _numpy_fem(params, window):
+    """Every head of a stacked FEM ensemble in float64 numpy: (M, F)."""
+    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
+    members, heads = p["out"]["b"].shape[:2]
+    out = np.zeros((members, heads))
+    for m in range(members):
+        for f in range(heads):
+            h = np.asarray(window, np.float64)
+            for layer in ("lstm1", "lstm2"):
+                q = p[layer]
+                h = _numpy_bilstm(h, q["w_in"][m, f], q["w_rec"][m, f], q["b"][m, f])
+            h = np.maximum(h.reshape(-1) @ p["dense"]["w"][m, f] + p["dense"]["b"][m, f], 0.0)
+            out[m, f] = np.tanh(h @ p["out"]["w"][m, f] + p["out"]["b"][m, f])[0]
+    return out
+
+
 @pytest.mark.parametrize("impl", IMPLS)
-@pytest.mark.parametrize("hidden", [8, 16, 32])  # 8: the kernel's generic path
-def test_fem_matches_reference_jitted_and_not(impl, hidden):
-    params, cfg = _fem(hidden)
+def test_fem_matches_reference_vmap_path_jitted_and_not(impl):
+    params, cfg = _fem(16)
     fem_fn, _ = _fns(impl)
     want = np.asarray(jax.jit(fem_ensemble_apply, static_argnums=2)(params, _window(), cfg))
-    got_jit = jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg)
-    got_eager = fem_fn(params, _window(), cfg)
-    assert got_jit.shape == want.shape == (2, 3)
-    np.testing.assert_allclose(got_jit, want, atol=ATOL)
-    np.testing.assert_allclose(got_eager, want, atol=ATOL)
+    got = jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg)
+    assert got.shape == want.shape == (2, 3)
+    np.testing.assert_allclose(got, want, atol=ATOL)
+    np.testing.assert_allclose(fem_fn(params, _window(), cfg), want, atol=ATOL)
+
+
+@pytest.mark.parametrize(("impl", "hidden"), [  # 8: the kernel's generic (non-AVX) recurrence
+    ("xla", 8),
+    pytest.param("kernel", 8, marks=needs_compiler),
+    pytest.param("kernel", 32, marks=needs_compiler),
+])
+def test_fem_equals_float64_numpy(impl, hidden):
+    params, cfg = _fem(hidden)
+    fem_fn, _ = _fns(impl)
+    got = jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg)
+    np.testing.assert_allclose(got, _numpy_fem(params, _window()), atol=ATOL)
 
 
 @pytest.mark.parametrize("impl", IMPLS)
@@ -70,26 +112,11 @@ def test_vmapped_fem_uses_batch_layout_and_equals_single_windows(impl):
     windows = _window(1, (5, 30, 15))
     fem_fn, _ = _fns(impl)
     got = jax.jit(jax.vmap(lambda w: fem_fn(params, w, cfg)))(windows)
-    want = np.stack([np.asarray(fem_ensemble_apply(params, w, cfg)) for w in windows])
+    single = jax.jit(fem_ensemble_apply, static_argnums=2)
+    want = np.stack([np.asarray(single(params, w, cfg)) for w in windows])
     np.testing.assert_allclose(got, want, atol=ATOL)
-    direct = fused.fem_ensemble_apply_batch(params, windows, cfg)
+    direct = jax.jit(fused.fem_ensemble_apply_batch, static_argnums=2)(params, windows, cfg)
     np.testing.assert_allclose(direct, want, atol=ATOL)
-
-
-def _numpy_bilstm(x, w_in, w_rec, b):
-    """Textbook bidirectional LSTM in float64, one net: x (T, I) -> (T, 2H)."""
-    steps, hidden = x.shape[0], w_rec.shape[1]
-    sig = lambda z: 1.0 / (1.0 + np.exp(-z))  # noqa: E731
-    out = np.zeros((steps, 2 * hidden))
-    for d, order in enumerate([range(steps), reversed(range(steps))]):
-        h, c = np.zeros(hidden), np.zeros(hidden)
-        for t in order:
-            z = x[t] @ w_in[d] + h @ w_rec[d] + b[d]
-            i, f, g, o = np.split(z, 4)
-            c = sig(f) * c + sig(i) * np.tanh(g)
-            h = sig(o) * np.tanh(c)
-            out[t, d * hidden:(d + 1) * hidden] = h
-    return out
 
 
 @needs_compiler
@@ -114,7 +141,8 @@ def test_kernel_mlp_equals_float64_numpy():
     rng = np.random.default_rng(3)
     sizes = (12, 40, 17, 1)  # widths that are no multiple of 16
     layers = [(rng.normal(0, 0.4, (4, a, b)).astype(np.float32),
-               rng.normal(0, 0.4, (4, b)).astype(np.float32)) for a, b in zip(sizes, sizes[1:])]
+               rng.normal(0, 0.4, (4, b)).astype(np.float32))
+              for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
     x = rng.normal(0, 1, (1, 9, 12)).astype(np.float32)
     got = np.asarray(cpu_kernels.mlp(jnp.asarray(x), layers))
     for g in range(4):

@@ -10,6 +10,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +76,8 @@ def realtime(tmp_path_factory):
 def server(realtime):
     reset_realtime(realtime)  # a fresh stream for every test
     controller = RecordingController(realtime)
-    server = JexoServer(controller, session=RecordingSession())
+    server = JexoServer(controller, session=RecordingSession(),
+                        reset=partial(reset_realtime, realtime))
     server.start()
     yield server
     server.stop()
@@ -174,6 +176,15 @@ def test_nan_sample_gives_the_safe_fallback(server):
     assert reply.status_name == "bad_sensor"
     assert reply.K == (0.0,) * 4 and reply.D == (0.0,) * 4
     assert health(server)["fallbacks"]["bad_sensor"] == 1
+
+
+def test_a_restarted_client_starts_a_new_stream(server):
+    samples = list(log_samples())[:200]
+    for _ in range(2):  # the second client restarts seq and clock at 0
+        with Client(server.udp_address, timeout_s=5) as client:
+            statuses = [client.exchange(s).status_name for s in samples]
+        assert statuses[0] == "window_filling" and statuses[-1] == "ok"
+        assert "bad_sensor" not in statuses
 
 
 def test_controller_exception_answers_transparent_and_keeps_serving():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib
 import time
 from collections.abc import Callable, Iterator, Sequence
 from functools import partial
@@ -25,12 +26,13 @@ from jexo.models.cpm import CPMConfig
 from jexo.models.fem import FEMConfig
 from jexo.models.flops import model_cost
 from jexo.names import CHANNELS, FEATURES, WINDOW_LENGTH
-from jexo.propagate import step as step_module
 from jexo.propagate.command import neutral_command
 from jexo.propagate.gaussian import fit_normal
 from jexo.propagate.impedance import impedance_gains
 from jexo.propagate.montecarlo import sample_features
 
+# The module, not the function ``jexo.propagate`` re-exports under the same name.
+step_module = importlib.import_module("jexo.propagate.step")
 SIGMA_POINTS = 2 * len(FEATURES) + 1  # what "n" means for a sigma-point row
 
 

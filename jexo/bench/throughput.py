@@ -15,12 +15,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from jexo.bench import report
-from jexo.bench.latency import Timing, bench_inputs, step_config, time_calls, traced_with
+from jexo.bench.latency import (
+    Timing,
+    bench_inputs,
+    step_config,
+    step_module,
+    time_calls,
+    traced_with,
+)
 from jexo.models import fused
 from jexo.models.cpm import CPMConfig
 from jexo.models.fem import FEMConfig
 from jexo.models.flops import model_cost
-from jexo.propagate import step as step_module
 from jexo.propagate.command import stack_commands
 
 

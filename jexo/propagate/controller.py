@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +22,7 @@ from jax import Array
 from jexo.errors import ConfigError
 from jexo.models.artefact import ArtefactMeta, ControllerParams, load_artefact
 from jexo.propagate.command import Command, CommandArrays, as_command_arrays, stack_commands
-from jexo.propagate.step import Reference, StepConfig, step
+from jexo.propagate.step import Reference, StepConfig, batched_step, jit_step
 
 DEFAULT_SEED = 0  # the fixed key of key=None
 
@@ -35,9 +34,8 @@ class Controller:
         self.params = params
         self.meta = meta
         self.config = config
-        self._step = jax.jit(partial(step, config=config))
-        self._step_batch = jax.jit(jax.vmap(partial(step, config=config),
-                                            in_axes=(None, 0, 0, 0)))
+        self._step = jit_step(config)
+        self._step_batch = batched_step(config)
         self._default_key = jax.random.key(DEFAULT_SEED)
 
     @classmethod

@@ -267,17 +267,26 @@ class RealtimeController:
         self.command = command
         self._key = jax.random.key(seed)
         self._serve = make_serve_step(controller.config, config)
-        self.state = init_state(config)
+        # Committed to one device from the start: the jitted call's outputs are, and a state
+        # whose placement changes between calls would be compiled again.
+        self._device = jax.devices()[0]
+        self.state = jax.device_put(init_state(config), self._device)
         self._last_time: float | None = None
         self.latencies: list[float] = []
         self.deadline_misses = 0
         # Compile now, with the argument types push uses (numpy inputs, this state's types).
         warm = Sample(np.float32(0.0), np.zeros(len(RAW_COLUMNS), np.float32))
-        jax.block_until_ready(self._serve(controller.params, self.state, warm, self._command(),
+        jax.block_until_ready(self._serve(controller.params, self.state, warm, self.command,
                                           self._key))
 
-    def _command(self) -> CommandArrays:
-        return as_command_arrays(self.command)
+    @property
+    def command(self) -> CommandArrays:
+        """The therapist command applied from the next push on (set a Command or None)."""
+        return self._command_arrays
+
+    @command.setter
+    def command(self, command: Command | CommandArrays | None) -> None:
+        self._command_arrays = as_command_arrays(command)
 
     def push(self, sample, t: float, key: Array | None = None) -> Tick:
         """Feed one raw sample taken at time ``t`` [s].
@@ -294,7 +303,7 @@ class RealtimeController:
         steps_before = int(self.state.counters.steps)
         start = time.perf_counter()
         state, reference = self._serve(self.controller.params, self.state,
-                                       Sample(np.float32(dt), values), self._command(),
+                                       Sample(np.float32(dt), values), self.command,
                                        self._key if key is None else key)
         reference, status, steps = jax.device_get((reference, state.status, state.counters.steps))
         latency = time.perf_counter() - start
@@ -302,8 +311,8 @@ class RealtimeController:
         if latency > self.deadline_s:
             self.deadline_misses += 1
             if stepped:
-                state = state._replace(late=jnp.ones((), bool),
-                                       status=jnp.asarray(LATE, jnp.int32))
+                state = state._replace(late=jax.device_put(np.True_, self._device),
+                                       status=jax.device_put(np.int32(LATE), self._device))
                 status, reference = LATE, jax.device_get(transparent(reference))
         if np.isfinite(dt) and dt > 0 or self._last_time is None:
             self._last_time = float(t)

@@ -14,7 +14,10 @@ import math
 import signal
 import socket
 import threading
+from collections.abc import Callable
+from functools import partial
 
+import jax
 import numpy as np
 import uvicorn
 
@@ -66,7 +69,8 @@ def warm_up(realtime, seconds: float = 0.4) -> None:
 
 def reset_realtime(realtime) -> None:
     """Start a new stream: empty window, no previous sample time, zero reference, no stats."""
-    realtime.state = init_state(realtime.config)
+    # Committed to the device like the state a push returns, so no new compilation.
+    realtime.state = jax.device_put(init_state(realtime.config), jax.devices()[0])
     realtime._last_time = None  # RealtimeController has no public reset (yet)
     realtime.latencies.clear()
     realtime.deadline_misses = 0
@@ -83,15 +87,20 @@ class _Uvicorn(uvicorn.Server):
 class JexoServer:
     """One exoskeleton's server: UDP references on ``port``, the page on ``ui_port``.
 
-    Ports 0 pick free ones; :attr:`udp_address` and :attr:`ui_address` say which.
+    Ports 0 pick free ones; :attr:`udp_address` and :attr:`ui_address` say which. ``reset``
+    starts a new stream on the controller when a client sends seq 0 (default: the
+    RealtimeController's reset).
     """
 
     def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
-                 ui_port: int = 0, session: Session | None = None):
+                 ui_port: int = 0, session: Session | None = None,
+                 reset: Callable[[], None] | None = None):
         self.session = session or Session()
         # Count deadline misses against the loop's own deadline, where it has one.
         self.metrics = Metrics(deadline_s=getattr(controller, "deadline_s", SENSOR_PERIOD_S))
-        self.udp = UdpServer(controller, self.session, self.metrics, host, port)
+        if reset is None and isinstance(controller, RealtimeController):
+            reset = partial(reset_realtime, controller)
+        self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

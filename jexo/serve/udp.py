@@ -8,7 +8,9 @@ NaN samples are passed on: the controller's own fallback handles them.
 
 One server drives one exoskeleton: every sender's samples feed the same controller, and
 each sender's sequence numbers are checked separately (serial-number arithmetic, so the
-uint32 counter may wrap; seq 0 starts a new stream).
+uint32 counter may wrap). Seq 0 starts a new stream: the controller is reset (empty window,
+no previous sample time), so a client that restarts with its clock at 0 is not refused as
+"time going backwards".
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import socket
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Protocol
 
@@ -75,8 +78,10 @@ class UdpServer:
     """Serve references over UDP; ``port=0`` picks a free port (see :attr:`address`)."""
 
     def __init__(self, controller: RealtimeLike, session: Session, metrics: Metrics,
-                 host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1):
+                 host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
+                 reset: Callable[[], None] | None = None):
         self.controller, self.session, self.metrics = controller, session, metrics
+        self.reset = reset  # called when a stream starts (seq 0)
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind((host, port))
         self.socket.settimeout(poll_s)  # how often the loop looks at the stop flag
@@ -100,6 +105,8 @@ class UdpServer:
             return None
         start = time.perf_counter()
         try:
+            if message.seq == 0 and self.reset is not None:
+                self.reset()
             self.controller.command = self.session.command_arrays  # the latest change
             tick = self.controller.push(np.asarray(message.values), message.sample_time_s)
             stepped, status = bool(tick.stepped), tick.status

@@ -125,3 +125,28 @@ def finalize(acc: Accumulator) -> dict[str, np.ndarray]:
     out["fell"] = a["fell"].astype(bool)
     out["unstable"] = a["unstable"].astype(bool)
     return out
+
+
+def trace_summary(trace, start_s: float, end_s: float) -> dict[str, float]:
+    """Metrics of one loop's trace (unbatched :class:`jexo.sim.rollout.Trace`) in a window.
+
+    Used for scenarios, whose segments change settings mid-walk: per joint kind (hip, knee;
+    both legs averaged) the mean interaction power [W], ROM [rad], RMS velocity [rad/s];
+    the mean K, D; the mean self-selected or overridden feature means ``mu_<feature>``.
+    """
+    from jexo.names import FEATURES
+
+    time = np.asarray(trace.time)
+    inside = (time > start_s) & (time <= end_s)
+    q, dq = np.asarray(trace.q)[inside], np.asarray(trace.dq)[inside]
+    power = np.asarray(trace.power)[inside]
+    out = {}
+    for kind, cols in (("hip", slice(0, 2)), ("knee", slice(2, 4))):
+        out[f"power_{kind}"] = float(power[:, cols].mean())
+        out[f"rom_{kind}"] = float(np.ptp(q[:, cols], axis=0).mean())
+        out[f"rms_velocity_{kind}"] = float(np.sqrt(np.mean(dq[:, cols] ** 2)))
+        out[f"K_{kind}"] = float(np.asarray(trace.K)[inside][:, cols].mean())
+        out[f"D_{kind}"] = float(np.asarray(trace.D)[inside][:, cols].mean())
+    mu = np.asarray(trace.mu_f)[inside].mean(axis=0)
+    out |= {f"mu_{name}": float(v) for name, v in zip(FEATURES, mu, strict=True)}
+    return out

@@ -71,10 +71,9 @@ def swing_ankle(plan: Plan, subject: Subject, i, j, phase, lift):
     s = np.clip((phase - stance) / (1.0 - stance), 0.0, 1.0)
     scale0, scale1 = duration / T_i, duration / T_j  # d/d phase -> d/d s
     x = _hermite5(s, x0, x1, vx0 * scale0, vx1 * scale1)
-    x = x - plan.swing_x_lag[i] * (x1 - x0) * _bump(s, plan.swing_x_lag_peak[i])
-    # Going down, the foot drops early (a warp of the height's timing, ends unchanged).
-    s_z = s + plan.swing_z_lead[i] * 16.0 * s * s * (1 - s) ** 2
-    z = _hermite5(s_z, z0, z1, vz0 * scale0, vz1 * scale1) + lift * _bump(s, plan.swing_peak[i])
+    # The swing's shape belongs to the step it lands (over a stair nosing, onto a floor).
+    x = x - plan.swing_x_lag[j] * (x1 - x0) * _bump(s, plan.swing_x_lag_peak[j])
+    z = _hermite5(s, z0, z1, vz0 * scale0, vz1 * scale1) + lift * _bump(s, plan.swing_peak[j])
     return x, z
 
 
@@ -110,9 +109,9 @@ def solve_lift(plan: Plan, subject: Subject, samples: int = 48, iterations: int 
     ii, jj = np.broadcast_to(i[:, None], t.shape), np.broadcast_to(i[:, None] + 2, t.shape)
     _, base = swing_ankle(plan, subject, ii, jj, phase, np.zeros(t.shape))
     swing = (phase - stance[:, None]) / (1 - stance[:, None])
-    bump = _bump(swing, plan.swing_peak[ii])
+    bump = _bump(swing, plan.swing_peak[jj])
     rel = base - oz
-    target = plan.clearance[i]
+    target = plan.clearance[i + 2]
     for _ in range(iterations):
         mid = 0.5 * (lo[i] + hi[i])
         high = (rel + mid[:, None] * bump).max(axis=1) > target

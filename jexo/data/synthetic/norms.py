@@ -56,7 +56,6 @@ class StepNorms:
     swing_peak: float  # swing fraction at which the foot is highest
     swing_x_lag: float  # how much the forward motion lags a smooth path (fraction)
     swing_x_lag_peak: float  # swing fraction at which it lags most
-    swing_z_lead: float = 0.0  # how much earlier the foot descends (stairs down), < 0.3
     pelvis_lead: float  # at landing, pelvis x = trailing ankle + pelvis_lead x step length
     speed_modulation: float  # fractional forward speed fluctuation within a step
 
@@ -120,16 +119,15 @@ def _stairs(subject: Subject, segment: Segment) -> StepNorms:
             knee_loading=math.radians(53.0 + 60.0 * (riser - 0.15) / size),
             knee_midstance=math.radians(8.0), knee_pre_swing=math.radians(12.0),
             knee_late=math.radians(40.0), lean=math.radians(6.0),
-            swing_peak=0.55, swing_x_lag=0.25, swing_x_lag_peak=0.4, pelvis_lead=0.30,
+            swing_peak=0.5, swing_x_lag=0.25, swing_x_lag_peak=0.4, pelvis_lead=0.30,
             speed_modulation=0.0)
     return StepNorms(
         step_length=terrain.tread_m, stride_time=stride_time, stance=0.62,
         clearance=riser + 0.5 * lift, strike_pitch=math.radians(-18.0),
         toe_off_pitch=math.radians(18.0), foot_flat=0.10, heel_off=0.45,
         knee_contact=math.radians(8.0), knee_loading=math.radians(25.0),
-        knee_midstance=math.radians(40.0), knee_pre_swing=math.radians(60.0),
+        knee_midstance=math.radians(50.0), knee_pre_swing=math.radians(66.0),
         knee_late=math.radians(80.0),
         lean=math.radians(1.0), swing_peak=0.15, swing_x_lag=-0.25, swing_x_lag_peak=0.4,
-        swing_z_lead=0.2,
         pelvis_lead=0.6,
         speed_modulation=0.0)

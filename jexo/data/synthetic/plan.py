@@ -52,7 +52,6 @@ class Plan:
     swing_peak: np.ndarray
     swing_x_lag: np.ndarray
     swing_x_lag_peak: np.ndarray
-    swing_z_lead: np.ndarray
     pelvis_lead: np.ndarray
     speed_modulation: np.ndarray
     stride_time: np.ndarray  # strike[i + 2] - strike[i] (the stride that starts at step i)
@@ -64,7 +63,7 @@ class Plan:
 _NORM_FIELDS = ("step_length", "stance", "clearance", "strike_pitch", "toe_off_pitch",
                 "foot_flat", "heel_off", "knee_contact", "knee_loading", "knee_midstance",
                 "knee_pre_swing", "knee_late", "lean", "swing_peak", "swing_x_lag",
-                "swing_x_lag_peak", "swing_z_lead", "pelvis_lead", "speed_modulation")
+                "swing_x_lag_peak", "pelvis_lead", "speed_modulation")
 
 
 def segment_starts(segments: list[Segment]) -> np.ndarray:

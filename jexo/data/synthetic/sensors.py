@@ -54,6 +54,7 @@ class SensorConfig:
     velocity_noise_rad_s: float = 0.02
     imu_noise_rad: float = np.radians(0.15)
     imu_bias_rad: float = np.radians(0.5)
+    loading_time_s: float = 0.006  # time constant of the landing foot's load rise
     fsr_gain_sd: float = 0.1
     fsr_offset_n: float = 20.0
     fsr_noise_n: float = 5.0
@@ -102,10 +103,11 @@ def foot_loads(t, motion: dict, events: dict, mass_kg: float, rng,
             if k == len(toe_offs):
                 continue
             a, b = np.searchsorted(t, [strike, toe_offs[k]])
-            u = (t[a:b] - strike) / (toe_offs[k] - strike)
-            # The landing foot takes the load quickly (heel-strike loading), the trailing
-            # foot sheds it more gradually (push-off) until toe-off.
-            landing, trailing = 1.0 - (1.0 - u) ** 6, 1.0 - u
+            since = t[a:b] - strike
+            u = since / (toe_offs[k] - strike)
+            # The landing foot takes its share within tens of milliseconds (the heel-strike
+            # transient), the trailing foot sheds the load gradually (push-off) until toe-off.
+            landing, trailing = 1.0 - np.exp(-since / config.loading_time_s), 1.0 - u
             share[side][a:b] = landing / (landing + trailing)
             share[other][a:b] = trailing / (landing + trailing)
     out = {}

@@ -23,10 +23,11 @@ REFERENCE_HEIGHT_M = 1.74  # the height at which the X2's segment lengths fit
 class Subject:
     """One virtual walker.
 
-    Style fields are relative to the population's speed-dependent norms (1.0 = typical):
-    ``step_length_scale`` and ``cadence_scale`` at a given speed trade off (a long-stepping
-    subject steps slower), ``clearance_m`` is the ankle clearance at 1.35 m/s on level
-    ground, ``asymmetry`` the fractional difference of left vs right step length,
+    Style: ``step_length_scale`` is the preferred step length relative to the population's
+    speed-dependent norm (1.0 = typical); at a given speed it also sets the cadence
+    (cadence = speed / step length: a long-stepping subject steps slower).
+    ``clearance_m`` is the ankle clearance at 1.35 m/s on level ground, ``asymmetry`` the
+    fractional difference of left vs right step length (and, a quarter of it, step time),
     ``variability`` the stride-to-stride coefficient of variation of step length and time,
     ``trunk_lean_rad`` the habitual forward lean with the backpack.
     """

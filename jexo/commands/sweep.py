@@ -1,0 +1,71 @@
+"""``jexo sweep``: closed-loop MJX rollouts of a trained controller over a design of conditions.
+
+SPEC (``--grid``): ``;``-separated ``factor=v1,v2,...`` items, every combination is run;
+with ``random=N`` factors may be ``lo:hi`` ranges sampled for N conditions. Factors: speed,
+clearance, step_length, step_velocity (operator-set, both legs; m, m/s), phase_advance (%),
+k_scale, d_scale, closed (0/1), subject / subjects=N, mc; scalars duration (s), seed.
+Example: ``--grid "clearance=0.06,0.10,0.14;subjects=4;duration=6"`` (see jexo.sim.sweep).
+"""
+
+from __future__ import annotations
+
+HELP = "closed-loop MJX sweep of a trained controller over therapist settings and subjects"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--model", required=True, metavar="RUN_DIR",
+                        help="training run directory holding the controller artefact")
+    parser.add_argument("--grid", required=True, metavar="SPEC",
+                        help='design, e.g. "clearance=0.06,0.10,0.14;subjects=4;duration=6"')
+    parser.add_argument("--out", default="sweep", metavar="DIR",
+                        help="directory for results.json, results.csv and figures")
+    parser.add_argument("--json", metavar="FILE", help="also write the results table here")
+    parser.add_argument("--chunk", type=int, default=64,
+                        help="conditions per compiled batch (default 64)")
+    parser.add_argument("--impl", default="jax", choices=("jax", "warp"),
+                        help="MJX backend (warp needs a CUDA GPU and mujoco-warp)")
+    parser.add_argument("--samples", type=int, default=None,
+                        help="Monte-Carlo samples per controller step (default: artefact's)")
+
+
+def run(args) -> int:
+    import functools
+    import json
+    from pathlib import Path
+
+    import jax
+
+    from jexo.models.artefact import load_artefact
+    from jexo.propagate.controller import step_config
+    from jexo.propagate.step import step
+    from jexo.sim import plots
+    from jexo.sim.rollout import RolloutConfig, device_mesh
+    from jexo.sim.sweep import SCALARS, parse_spec, run_sweep, write_table
+    from jexo.sim.x2_model import put_model
+
+    spec = parse_spec(args.grid)
+    params, meta = load_artefact(args.model)
+    overrides = {} if args.samples is None else {"n_samples": args.samples}
+    controller = functools.partial(step, config=step_config(meta, **overrides))
+    config = RolloutConfig(duration_s=spec.duration_s, impl=args.impl)
+    mesh = device_mesh() if len(jax.devices()) > 1 else None
+    print(f"jexo sweep: {args.grid!r} on {len(jax.devices())} {jax.devices()[0].platform} "
+          f"device(s), impl={args.impl}")
+    rows, result = run_sweep(put_model(args.impl), params, controller, spec, config=config,
+                             chunk=args.chunk, mesh=mesh)
+    out = Path(args.out)
+    paths = write_table(rows, out)
+    swept = [k for k in spec.factors if k not in SCALARS]
+    labels = [", ".join(f"{k}={row[k]}" for k in swept) or "default" for row in rows]
+    plots.plot_kinematics_by_setting(result.trace, labels, out / "kinematics.png",
+                                     title=args.grid)
+    plots.plot_power_cycle(result.trace, out / "power_cycle.png")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    keys = ("power_hip", "power_knee", "rom_hip", "rom_knee", "fell")
+    print(" | ".join(["condition".ljust(30), *keys]))
+    for label, row in zip(labels, rows, strict=True):
+        print(" | ".join([label[:30].ljust(30), *(f"{row[k]:.3g}" for k in keys)]))
+    print(f"wrote {paths['json']}, {paths['csv']}, {out / 'kinematics.png'}, "
+          f"{out / 'power_cycle.png'}")
+    return 0

@@ -1,0 +1,90 @@
+"""The paper's online protocol (Fig. 2) as one closed loop whose settings change mid-walk.
+
+Transparent walking at 0.14 m/s -> the self-selected features close the loop -> 0.19 m/s
+-> operator-set clearance -> operator-set step velocity -> operator-set step length (the
+paper's 0.34 m). Each stage is a :class:`Stage`; the whole protocol is one rollout (the
+wearer's intent changes speed with the belt, the therapist's command and the closed-loop
+switch change per controller update), and :func:`run_scenario` returns metrics per stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from jexo.propagate.command import Command
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """One stage: ``duration_s`` at belt speed ``speed_m_s``; ``overrides`` are feature
+    kinds (``step_clearance``, ``step_length``, ``step_velocity``, ``step_height``) set by
+    the operator for both legs, in m or m/s."""
+
+    name: str
+    duration_s: float
+    speed_m_s: float
+    closed: bool = True
+    overrides: dict = dataclasses.field(default_factory=dict)
+
+    def command(self) -> Command:
+        return Command({f"{k}_{side}": v for k, v in self.overrides.items()
+                        for side in ("l", "r")})
+
+
+def paper_protocol(stage_s: float = 8.0) -> tuple[Stage, ...]:
+    """The paper's Fig. 2 sequence; operator-set values a step beyond self-selected ones."""
+    return (
+        Stage("transparent", stage_s, 0.14, closed=False),
+        Stage("closed loop", stage_s, 0.14),
+        Stage("0.19 m/s", stage_s, 0.19),
+        Stage("clearance", stage_s, 0.19, overrides={"step_clearance": 0.15}),
+        Stage("velocity", stage_s, 0.19, overrides={"step_velocity": 0.30}),
+        Stage("step length", stage_s, 0.19, overrides={"step_length": 0.34}),
+    )
+
+
+def run_scenario(model, params, controller, stages=None, *, subject=None, config=None,
+                 seed: int = 0) -> dict:
+    """Run ``stages`` (default :func:`paper_protocol`) as one loop.
+
+    Returns ``{"stages": [{"name", "start_s", "end_s", **metrics}], "trace": Trace}`` with
+    the metrics of :func:`jexo.sim.metrics.trace_summary` per stage (the first second after
+    a change is left out, the loop's transient).
+    """
+    import jax
+
+    from jexo.data.synthetic.subjects import make_subject
+    from jexo.data.synthetic.terrain import Segment
+    from jexo.sim.metrics import trace_summary
+    from jexo.sim.plan import intent_plan, make_condition, stack_conditions
+    from jexo.sim.rollout import RolloutConfig, batch_rollout
+    from jexo.sim.sweep import INTENT_PAD_S
+    from jexo.sim.terrain import level
+
+    stages = tuple(stages or paper_protocol())
+    subject = subject or make_subject("scenario")
+    total = float(sum(s.duration_s for s in stages))
+    config = dataclasses.replace(config or RolloutConfig(), duration_s=total)
+    segments = [Segment(s.duration_s, speed_m_s=s.speed_m_s) for s in stages]
+    segments[-1] = dataclasses.replace(segments[-1],
+                                       duration_s=segments[-1].duration_s + INTENT_PAD_S)
+    body, plan = intent_plan(subject, segments, seed=seed)
+    ends = np.cumsum([s.duration_s for s in stages])
+    update_s = config.tick_s * config.ticks_per_update
+    stage_of = np.searchsorted(ends, np.arange(config.updates) * update_s, side="right")
+    stage_of = np.minimum(stage_of, len(stages) - 1)
+    condition = make_condition(body, plan, level(), config=config,
+                               commands=[stages[i].command() for i in stage_of],
+                               closed_loop=[float(stages[i].closed) for i in stage_of],
+                               seed=seed)
+    result = batch_rollout(model, params, stack_conditions([condition]),
+                           controller=controller, config=config)
+    trace = jax.tree.map(lambda x: np.asarray(x)[0], result.trace)
+    out = []
+    for stage, end in zip(stages, ends, strict=True):
+        start = end - stage.duration_s
+        out.append({"name": stage.name, "start_s": float(start), "end_s": float(end),
+                    **trace_summary(trace, start + 1.0, end)})
+    return {"stages": out, "trace": trace}
