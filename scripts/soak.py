@@ -1,15 +1,17 @@
 """Soak test of ``jexo serve``: stream samples at 333 Hz from the Python client for minutes.
 
 Starts ``jexo serve`` in a child process (as a lab would run it beside its control loop),
-streams the bundled example log in a loop at a fixed rate with absolute-time pacing, and
-reports the server's step latency percentiles (from /health), the client's round trips,
-deadline misses and lost replies. Not part of the test run::
+streams a log in a loop at a fixed rate with absolute-time pacing (the stream's own clock
+stamps the samples), and reports the step latency of every sample (from the replies'
+``step_latency_s``), the client's round trips, deadline misses, lost replies and the
+server's /health counters. Not part of the test run::
 
     python scripts/soak.py --model RUN_DIR --seconds 600 --json soak.json
     python scripts/soak.py --small --seconds 60        # a tiny random-weight controller
 
-Deadline: the X2 loop's 3 ms period (333 Hz). A server-side miss is a step (push + step)
-slower than that; a client-side miss is a reply that arrived after the next sample was due.
+Deadline: the X2 loop's 3 ms period (333 Hz). A server-side miss is a sample whose push
+(ingest + step) took longer than that; a client-side late reply is one that arrived after
+the next sample was due (the client has fallen behind its schedule).
 """
 
 from __future__ import annotations
@@ -50,9 +52,8 @@ def wait_for_health(url: str, process: subprocess.Popen, timeout_s: float = 300.
     raise SystemExit(f"jexo serve did not answer {url} within {timeout_s} s")
 
 
-def stream(address, seconds: float, rate_hz: float, warmup_s: float) -> dict:
-    """Send samples at ``rate_hz`` for ``seconds``; per-sample round trips and statuses."""
-    sys.path.insert(0, str(ROOT / "tests"))
+def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float) -> dict:
+    """Send the log's samples at ``rate_hz`` for ``seconds``; round trips and statuses."""
     from _serve import log_samples
 
     from jexo.serve.client import Client
@@ -62,7 +63,7 @@ def stream(address, seconds: float, rate_hz: float, warmup_s: float) -> dict:
     with Client(address, timeout_s=0.5) as client:
         start = time.monotonic()
         n = 0
-        for sample in log_samples(repeat=10**6):
+        for sample in log_samples(log, repeat=10**6):
             due = start + n * period
             now = time.monotonic()
             if now < due:
@@ -99,33 +100,38 @@ def main() -> int:
     source.add_argument("--model", help="a trained run directory")
     source.add_argument("--small", action="store_true",
                         help="a tiny random-weight controller (the tests' size)")
+    parser.add_argument("--log", help="an X2 log to stream in a loop (default: a generated "
+                        "30 s level walk at 333 Hz)")
     parser.add_argument("--seconds", type=float, default=600.0)
     parser.add_argument("--rate", type=float, default=333.0, help="samples per second")
     parser.add_argument("--warmup", type=float, default=2.0,
                         help="seconds excluded from the client statistics (compilation)")
+    parser.add_argument("--step-every", type=int, default=1,
+                        help="passed to jexo serve: run the step every K-th sample")
     parser.add_argument("--json", help="write the report as JSON here")
     args = parser.parse_args()
 
-    tmp = tempfile.TemporaryDirectory()
-    model = args.model
-    if args.small:
-        sys.path.insert(0, str(ROOT / "tests"))
-        from _serve import small_artefact
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _serve import generated_log, small_artefact
 
-        model = str(small_artefact(Path(tmp.name) / "run"))
+    tmp = tempfile.TemporaryDirectory()
+    model = args.model or str(small_artefact(Path(tmp.name) / "run"))
+    log = Path(args.log) if args.log else generated_log(Path(tmp.name), seconds=30.0)
     port, ui_port = free_port(), free_port()
     process = subprocess.Popen(
         [sys.executable, "-m", "jexo.cli", "serve", "--model", model, "--port", str(port),
-         "--ui-port", str(ui_port)], cwd=ROOT, env=os.environ.copy())
+         "--ui-port", str(ui_port), "--step-every", str(args.step_every)], cwd=ROOT,
+        env=os.environ.copy())
     try:
         health_url = f"http://127.0.0.1:{ui_port}/health"
         wait_for_health(health_url, process)
-        client = stream(("127.0.0.1", port), args.seconds, args.rate, args.warmup)
+        client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup)
         server = wait_for_health(health_url, process)
     finally:
         process.terminate()
         process.wait(timeout=30)
     report = {"seconds": args.seconds, "rate_hz": args.rate, "model": args.model or "small",
+              "step_every": args.step_every,
               "server": {k: server[k] for k in ("messages_in", "messages_out", "drops",
                                                 "fallbacks", "samples_handled",
                                                 "controller_steps", "deadline_misses",

@@ -1,4 +1,4 @@
-"""Helpers for the serving tests: a small random-weight artefact and a bundled log to stream."""
+"""Helpers for the serving tests: a small random-weight artefact and a generated log."""
 
 from __future__ import annotations
 
@@ -7,7 +7,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jexo.data.log import read_trial
+from jexo.data.log import read_trial, write_trial
+from jexo.data.synthetic.generate import TrialSpec, generate_trial
+from jexo.data.synthetic.plan import Segment
+from jexo.data.synthetic.subjects import sample_subjects
+from jexo.data.synthetic.terrain import LEVEL
 from jexo.models import (
     ArtefactMeta,
     ControllerParams,
@@ -21,8 +25,6 @@ from jexo.names import FEATURES, OUTPUTS
 from jexo.serve.protocol import SENSOR_FIELDS
 from jexo.x2_constants import D_S, K_S
 
-EXAMPLE_LOG = Path(__file__).resolve().parents[1] / "jexo" / "data" / "examples" / (
-    "real_walk_1p35ms.csv")
 SMALL_FEM = FEMConfig(hidden=4, dense=8)  # tiny heads: steps take ~1 ms on 2 cores
 SMALL_CPM = CPMConfig(widths=(8, 4))
 SMALL_MEMBERS = 2
@@ -56,10 +58,18 @@ def small_artefact(run_dir: Path, seed: int = 0) -> Path:
     return run_dir
 
 
-def log_samples(repeat: int = 1):
-    """The bundled example log as sample dicts (``time`` + sensor columns), ``repeat`` times
-    end to end with the time base continued."""
-    columns = read_trial(EXAMPLE_LOG).columns
+def generated_log(directory: Path, seconds: float = 6.0, seed: int = 0) -> Path:
+    """Write a synthetic level walk logged like the X2 (333 Hz, jittery); returns the CSV."""
+    subject = sample_subjects(1, seed)[0]
+    spec = TrialSpec("serve_walk", "level", (Segment(seconds, LEVEL, 1.0),))
+    columns, meta, _ = generate_trial(subject, spec, "transparent", np.random.default_rng(seed))
+    return write_trial(directory / "serve_walk.csv", columns, meta)
+
+
+def log_samples(csv_path: Path, repeat: int = 1):
+    """A log as sample dicts (``time`` + sensor columns), read with ``read_trial``,
+    ``repeat`` times end to end with the time base continued."""
+    columns = read_trial(csv_path).columns
     time = columns["time"]
     period = time[-1] - time[0] + np.median(np.diff(time))
     for r in range(repeat):

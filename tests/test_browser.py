@@ -1,13 +1,12 @@
 """The therapist's page in a real browser (Debian's headless Chromium through Playwright).
 
-A server runs on a small random-weight controller and a UDP client streams the bundled log
-into it at ~333 Hz; the page must show changing features, and moving a slider must change
-the references that UDP client receives. Set JEXO_SCREENSHOT=PATH to save a screenshot.
-The test never downloads a browser: it skips when /usr/bin/chromium is missing.
+A server runs on a small random-weight controller and a UDP client streams a generated
+333 Hz log into it at ~333 Hz; the page must show changing features, and moving a slider must change
+the references that UDP client receives. The test never downloads a browser: it skips
+when /usr/bin/chromium is missing (scripts/screenshot_page.py makes docs/therapist_page.png).
 """
 
 import json
-import os
 import threading
 import time
 import urllib.request
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _serve import log_samples, small_artefact
+from _serve import generated_log, log_samples, small_artefact
 
 from jexo.names import FEATURES
 from jexo.serve.client import Client
@@ -35,7 +34,8 @@ pytestmark = pytest.mark.skipif(
 class Feeder:
     """Streams the log to the server at ``rate_hz`` and keeps the latest reference."""
 
-    def __init__(self, address, rate_hz: float = 333.0):
+    def __init__(self, address, log_path, rate_hz: float = 333.0):
+        self.log_path = log_path
         self.client = Client(address, timeout_s=2)
         self.period_s = 1.0 / rate_hz
         self.latest = None
@@ -44,7 +44,7 @@ class Feeder:
 
     def run(self):
         next_tick = time.monotonic()
-        for sample in log_samples(repeat=1000):
+        for sample in log_samples(self.log_path, repeat=1000):
             if self.stop.is_set():
                 break
             self.latest = self.client.exchange(sample)
@@ -67,7 +67,7 @@ def live_server(tmp_path_factory):
     controller = load_realtime(small_artefact(tmp_path_factory.mktemp("run")), deadline_s=5.0)
     server = JexoServer(controller)
     server.start()
-    feeder = Feeder(server.udp_address)
+    feeder = Feeder(server.udp_address, generated_log(tmp_path_factory.mktemp("log")))
     feeder.thread.start()
     yield server, feeder
     feeder.stop.set()
@@ -127,10 +127,6 @@ def test_slider_changes_the_references_the_udp_client_receives(page, live_server
     page.wait_for_function("document.querySelector('#changes').innerText.includes('phase')")
     assert server.session.command.phase_advance == 10.0
     assert server.session.command.overrides == {"step_length_l": pytest.approx(0.34)}
-
-    if os.environ.get("JEXO_SCREENSHOT"):
-        time.sleep(3)  # a few seconds of history on the plots
-        page.screenshot(path=os.environ["JEXO_SCREENSHOT"], full_page=True)
 
     page.click("#reset")
     feeder.wait_for(lambda r: r.mu_f[index] != target)

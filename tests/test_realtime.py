@@ -5,7 +5,7 @@ rollout does) and a cheap stand-in ``step_fn`` that copies parts of the window i
 into the Reference, so the test sees exactly which window the controller got.
 """
 
-from functools import partial
+from functools import cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +17,7 @@ from jexo.data.channels import compute_channels
 from jexo.propagate.command import neutral_command
 from jexo.propagate.controller import Controller
 from jexo.propagate.realtime import (
+    BAD_OUTPUT,
     BAD_SENSOR,
     OK,
     RAW_COLUMNS,
@@ -51,18 +52,26 @@ def stream(n=400, seed=0, drop=0.05):
     return t, values.astype(np.float32)
 
 
-def run(t, values, config=None):
-    """Feed all samples through jitted serve_step in a scan: final state, per-tick outputs."""
-    config = RealtimeConfig() if config is None else config
-    dt = np.diff(t, prepend=t[0]).astype(np.float32)
-    serve = partial(serve_step, step_fn=fake_step, config=config)
+def run_one(dt, values, config, step_fn=fake_step):
+    """Feed all samples through serve_step in a scan: final state, per-tick outputs."""
+    serve = partial(serve_step, step_fn=step_fn, config=config)
 
     def body(state, sample):
         state, ref = serve(state, sample, neutral_command(), jax.random.key(0))
         return state, (ref, state.status, state.counters.steps)
 
-    return jax.jit(lambda s, x: jax.lax.scan(body, s, x))(
-        init_state(config), Sample(jnp.asarray(dt), jnp.asarray(values)))
+    return jax.lax.scan(body, init_state(config), Sample(dt, values))
+
+
+@cache
+def runner(config, step_fn):
+    return jax.jit(partial(run_one, config=config, step_fn=step_fn))
+
+
+def run(t, values, config=None, step_fn=fake_step):
+    """run_one, jitted once per config, on float64 times (dt computed in float64)."""
+    dt = np.diff(t, prepend=t[0]).astype(np.float32)
+    return runner(config or RealtimeConfig(), step_fn)(jnp.asarray(dt), jnp.asarray(values))
 
 
 def direct_window(t, values, upto=None):
@@ -104,6 +113,25 @@ def test_bad_sample_falls_back_for_that_tick_only(bad):
     keep = np.arange(len(t)) != 200  # the window is as if that sample had been dropped
     np.testing.assert_allclose(ordered_window(state), direct_window(t[keep], values[keep])[0],
                                atol=2e-5)
+
+
+def nan_after_half_a_second(window, command, key):
+    """A controller that breaks: NaN references once the newest hip_l value exceeds 0.3."""
+    ref = fake_step(window, command, key)
+    return ref._replace(theta_d=jnp.where(window[-1, 0] > 0.3, jnp.nan, ref.theta_d))
+
+
+def test_non_finite_step_output_is_dropped_and_held_transparent():
+    t, values = stream(seed=8)
+    _, (refs, status, _) = run(t, values, step_fn=nan_after_half_a_second)
+    status, theta = np.asarray(status), np.asarray(refs.theta_d)
+    assert np.all(np.isfinite(theta)) and np.all(np.asarray(refs.K)[status != OK] == 0)
+    full = int(np.searchsorted(t, t[0] + 0.29 - 1e-9))
+    newest = np.array([direct_window(t, values, i + 1)[0][-1, 0] for i in range(full, len(t))])
+    clear = np.abs(newest - 0.3) > 1e-4  # away from the threshold
+    broken = (status[full:] == BAD_OUTPUT)[clear]
+    np.testing.assert_array_equal(broken, newest[clear] > 0.3)  # step every sample: no hold
+    assert broken.any() and not broken.all() and np.all(status[full:][clear][~broken] == OK)
 
 
 def test_long_gap_restarts_the_window():
@@ -161,3 +189,18 @@ def test_realtime_controller_drives_the_real_step():
     assert stats["samples"] == 144 and stats["deadline_misses"] >= 4 and stats["p50_ms"] > 0
     missing = rt.push({"hip_l": 0.1}, t[-1] + 0.02)  # missing columns count as NaN
     assert missing.status == "bad_sensor" and np.all(missing.reference.K == 0)
+    rt.reset()
+    assert rt.push(values[0], 100.0).status == "window_filling" and rt.stats()["samples"] == 1
+
+
+def test_serve_step_vmaps_over_streams():
+    """Two streams in one vmapped scan (as a batched rollout runs them) = each on its own."""
+    streams = [stream(seed=s) for s in (6, 7)]
+    dts = jnp.asarray(np.stack([np.diff(t, prepend=t[0]) for t, _ in streams]), jnp.float32)
+    values = jnp.asarray(np.stack([v for _, v in streams]))
+    _, (refs, status, _) = jax.jit(jax.vmap(partial(run_one, config=RealtimeConfig())))(
+        dts, values)
+    for b, (t, v) in enumerate(streams):
+        _, (want, want_status, _) = run(t, v)
+        np.testing.assert_array_equal(status[b], want_status)
+        np.testing.assert_allclose(refs.theta_d[b], want.theta_d, atol=1e-6)

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _serve import log_samples, small_artefact
+from _serve import generated_log, small_artefact
+from _serve import log_samples as read_samples
 
 from jexo.cli import main
 from jexo.names import FEATURES
@@ -67,6 +68,17 @@ class RecordingController:
 
 
 @pytest.fixture(scope="module")
+def log_path(tmp_path_factory):
+    return generated_log(tmp_path_factory.mktemp("log"))
+
+
+@pytest.fixture
+def log_samples(log_path):
+    """The generated log's samples: ``log_samples(repeat=1)``."""
+    return lambda repeat=1: read_samples(log_path, repeat)
+
+
+@pytest.fixture(scope="module")
 def realtime(tmp_path_factory):
     # A generous deadline: these tests are about behaviour, not about this machine's speed.
     return load_realtime(small_artefact(tmp_path_factory.mktemp("run")), deadline_s=5.0)
@@ -94,13 +106,13 @@ def health(server, settled=lambda body: True) -> dict:
     return body
 
 
-def test_c_client_round_trip(server, tmp_path):
+def test_c_client_round_trip(server, tmp_path, log_samples):
     compiler = shutil.which("cc")
     if compiler is None:
         pytest.skip("no system C compiler (cc) on PATH")
     binary = tmp_path / "c_client"
     subprocess.run([compiler, "-O2", "-Wall", "-Werror", "-o", binary, C_CLIENT], check=True)
-    samples = list(log_samples())[:400]  # 0.8 s at 500 Hz: fills the 300 ms window
+    samples = list(log_samples())[:400]  # 1.2 s at 333 Hz: fills the 300 ms window
     samples[350]["knee_l"] = math.nan  # one broken sensor reading
     lines = "".join(" ".join(repr(s[k]) for k in ("time", *SENSOR_FIELDS)) + "\n"
                     for s in samples)
@@ -138,7 +150,7 @@ def _parse_c_line(line: str) -> dict:
     return parsed
 
 
-def test_invalid_datagrams_are_counted_dropped_and_survived(server):
+def test_invalid_datagrams_are_counted_dropped_and_survived(server, log_samples):
     first, second = list(log_samples())[:2]
     valid = pack_sensor(SensorMessage.from_columns(1, 0, first))
     bad = {
@@ -167,18 +179,19 @@ def test_invalid_datagrams_are_counted_dropped_and_survived(server):
     assert body["udp"]["port"] == server.udp_address[1]
 
 
-def test_nan_sample_gives_the_safe_fallback(server):
+def test_nan_sample_gives_the_safe_fallback(server, log_samples):
     with Client(server.udp_address, timeout_s=5) as client:
-        statuses = [client.exchange(s).status_name for s in list(log_samples())[:200]]
-        assert statuses[-1] == "ok"  # 0.4 s of samples fill the window
-        broken = dict(next(log_samples()), time=1.0, tau_hip_r=math.nan)
+        samples = list(log_samples())[:201]
+        statuses = [client.exchange(s).status_name for s in samples[:200]]
+        assert statuses[-1] == "ok"  # 0.6 s of samples fill the window
+        broken = dict(samples[200], tau_hip_r=math.nan)
         reply = client.exchange(broken)
     assert reply.status_name == "bad_sensor"
     assert reply.K == (0.0,) * 4 and reply.D == (0.0,) * 4
     assert health(server)["fallbacks"]["bad_sensor"] == 1
 
 
-def test_a_restarted_client_starts_a_new_stream(server):
+def test_a_restarted_client_starts_a_new_stream(server, log_samples):
     samples = list(log_samples())[:200]
     for _ in range(2):  # the second client restarts seq and clock at 0
         with Client(server.udp_address, timeout_s=5) as client:
@@ -187,7 +200,7 @@ def test_a_restarted_client_starts_a_new_stream(server):
         assert "bad_sensor" not in statuses
 
 
-def test_controller_exception_answers_transparent_and_keeps_serving():
+def test_controller_exception_answers_transparent_and_keeps_serving(log_samples):
     class Flaky:
         command = None
 
@@ -219,7 +232,7 @@ def test_sequence_numbers_are_serial_per_sender():
     assert tracker.accept("a", 1)
 
 
-def test_reference_datagram_is_what_the_client_decodes(server):
+def test_reference_datagram_is_what_the_client_decodes(server, log_samples):
     """A raw socket sees the same 360-byte layout the Python client decodes."""
     import socket
 
@@ -233,7 +246,7 @@ def test_reference_datagram_is_what_the_client_decodes(server):
     assert reply.client_time_ns == 123456789 and reply.step_latency_s > 0
 
 
-def test_serve_command_announces_loopback_and_stops_on_sigterm(tmp_path):
+def test_serve_command_announces_loopback_and_stops_on_sigterm(tmp_path, log_samples):
     run_dir = small_artefact(tmp_path / "run")
     process = subprocess.Popen(
         [sys.executable, "-m", "jexo.cli", "serve", "--model", str(run_dir), "--port", "0",
@@ -266,7 +279,7 @@ def post(server, path: str, body) -> tuple[int, dict]:
         return err.code, json.load(err)
 
 
-def test_therapist_change_applies_on_the_next_step_and_is_logged(server):
+def test_therapist_change_applies_on_the_next_step_and_is_logged(server, log_samples):
     index = FEATURES.index("step_clearance_r")
     with Client(server.udp_address, timeout_s=5) as client:
         samples = log_samples(repeat=2)

@@ -106,43 +106,47 @@ def traced_with(impl: str, fn: Callable) -> Callable:
     return wrapped
 
 
-def step_config(impl: str, n: int, mode: str, h: int) -> step_module.StepConfig:
+def step_config(impl: str, n: int, mode: str, h: int,
+                unroll: int = 1) -> step_module.StepConfig:
     """The StepConfig for one benchmark row (``impl`` set where the config has the field)."""
-    config = step_module.StepConfig(mode=mode, n_samples=n, fem=FEMConfig(hidden=h))
+    config = step_module.StepConfig(mode=mode, n_samples=n,
+                                    fem=FEMConfig(hidden=h, unroll=unroll))
     if _has_impl_field():
         config = dataclasses.replace(config, impl=impl)
     return config
 
 
-def controller_step(impl: str, n: int, mode: str = "mc", h: int = 32) -> Callable:
+def controller_step(impl: str, n: int, mode: str = "mc", h: int = 32,
+                    unroll: int = 1) -> Callable:
     """``step(params, window, command, key)`` jitted with the ensemble implementation impl."""
-    config = step_config(impl, n, mode, h)
+    config = step_config(impl, n, mode, h, unroll)
     return jax.jit(traced_with(impl, partial(step_module.step, config=config)))
 
 
 def _row(impl: str, what: str, mode: str, h: int, n: int, rounds, first: float,
-         flops: float | None = None, batch: int = 1) -> dict:
+         flops: float | None = None, batch: int = 1, unroll: int = 1) -> dict:
     row = {"impl": impl, "what": what, "mode": mode, "h": h, "n": n, "batch": batch,
+           "unroll": unroll,
            **report.summarize(rounds), "compile_s": first}
     if flops:
         row["gflops"] = flops / (row["median_ms"] * 1e-3) / 1e9
     return row
 
 
-def measure_step(impl: str, h: int, n: int, mode: str, timing: Timing) -> dict:
+def measure_step(impl: str, h: int, n: int, mode: str, timing: Timing, unroll: int = 1) -> dict:
     """One full-step latency row."""
     params, window, command, key = bench_inputs(h)
-    fn = controller_step(impl, n, mode, h)
+    fn = controller_step(impl, n, mode, h, unroll)
     rounds, first = time_calls(fn, (params, window, command, key), timing)
     points = n if mode == "mc" else SIGMA_POINTS
     flops = model_cost(FEMConfig(hidden=h), CPMConfig(), n_samples=points).flops
-    return _row(impl, "step", mode, h, points, rounds, first, flops)
+    return _row(impl, "step", mode, h, points, rounds, first, flops, unroll=unroll)
 
 
-def measure_stages(impl: str, h: int, n: int, timing: Timing) -> list[dict]:
+def measure_stages(impl: str, h: int, n: int, timing: Timing, unroll: int = 1) -> list[dict]:
     """FEM, sampling, CPM and impedance stages of an MC step, each jitted on its own."""
     params, window, _, key = bench_inputs(h)
-    config = step_config(impl, n, "mc", h)
+    config = step_config(impl, n, "mc", h, unroll)
     cost = model_cost(FEMConfig(hidden=h), CPMConfig(), n_samples=n)
     mu = jnp.zeros((len(FEATURES),))
     sigma = 0.1 * jnp.ones((len(FEATURES),))
@@ -164,25 +168,26 @@ def measure_stages(impl: str, h: int, n: int, timing: Timing) -> list[dict]:
     rows = []
     for name, fn, args, flops in stages:
         rounds, first = time_calls(jax.jit(fn), args, timing)
-        rows.append(_row(impl, f"stage:{name}", "mc", h, n, rounds, first, flops))
+        rows.append(_row(impl, f"stage:{name}", "mc", h, n, rounds, first, flops, unroll=unroll))
     return rows
 
 
 def run_latency(impls: Sequence[str], hs: Sequence[int], ns: Sequence[int], *,
                 timing: Timing, modes: Sequence[str] = ("mc", "sigma"),
-                stages: bool = True, baselines: Sequence[str] = (),
+                stages: bool = True, baselines: Sequence[str] = (), unroll: int = 1,
                 progress: Callable[[str], None] = lambda _: None) -> dict:
     """The latency document: steps for every (impl, h, n, mode), stages at h=32 and the
     largest N <= 256, baselines (``jexo.bench.baseline``) at the same h, N, and ratios."""
     impls = [fused.resolve_impl(i) if i == "auto" else i for i in impls]
     doc = report.new_document("latency", {
         "impls": list(impls), "h": list(hs), "n": list(ns), "modes": list(modes),
-        "repeats": timing.repeats, "rounds": timing.rounds, "baselines": list(baselines)})
+        "repeats": timing.repeats, "rounds": timing.rounds, "baselines": list(baselines),
+        "unroll": unroll})
     for h in hs:
         for n in ns:
             for impl in impls:
                 progress(f"step {impl} h={h} n={n}")
-                doc["results"].append(measure_step(impl, h, n, "mc", timing))
+                doc["results"].append(measure_step(impl, h, n, "mc", timing, unroll))
             if baselines:
                 from jexo.bench import baseline
 
@@ -192,13 +197,13 @@ def run_latency(impls: Sequence[str], hs: Sequence[int], ns: Sequence[int], *,
         if "sigma" in modes:
             for impl in impls:
                 progress(f"step {impl} h={h} sigma")
-                doc["results"].append(measure_step(impl, h, ns[0], "sigma", timing))
+                doc["results"].append(measure_step(impl, h, ns[0], "sigma", timing, unroll))
     if stages:
         h_stage = 32 if 32 in hs else hs[0]
         n_stage = max([n for n in ns if n <= 256] or [min(ns)])
         for impl in impls:
             progress(f"stages {impl} h={h_stage} n={n_stage}")
-            doc["results"].extend(measure_stages(impl, h_stage, n_stage, timing))
+            doc["results"].extend(measure_stages(impl, h_stage, n_stage, timing, unroll))
     report.add_ratios(doc, baselines)
     return report.finish(doc)
 

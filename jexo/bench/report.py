@@ -16,6 +16,7 @@ A results document (what ``--json FILE`` writes) is one JSON object:
                    mode        "mc" | "sigma"
                    h, n        LSTM units, Monte-Carlo samples (n = sigma points in "sigma")
                    batch       windows per call (1 for single steps)
+                   unroll      lax.scan unroll of the LSTM recurrence (xla/reference impls)
                    median_ms, p50_ms, p90_ms, p99_ms, max_ms, min_ms, mean_ms  per call
                    best_median_ms  lowest median over the rounds (robust to a noisy machine)
                    samples     timed calls in all
@@ -160,7 +161,7 @@ def format_table(doc: dict) -> str:
         "config: " + ", ".join(f"{k}={v}" for k, v in doc["config"].items()),
         "",
     ]
-    cols = ("impl", "what", "mode", "h", "n", "batch", "median_ms", "p90_ms", "p99_ms",
+    cols = ("impl", "what", "mode", "h", "n", "batch", "unroll", "median_ms", "p90_ms", "p99_ms",
             "max_ms", "best_median_ms", "compile_s", "gflops", "steps_per_s")
     lines = [_row(cols, {c: c for c in cols})]
     lines += [_row(cols, r) for r in doc["results"]]

@@ -30,9 +30,9 @@ from jexo.models.flops import model_cost
 from jexo.propagate.command import stack_commands
 
 
-def batched_controller_step(impl: str, n: int, h: int = 32) -> Callable:
+def batched_controller_step(impl: str, n: int, h: int = 32, unroll: int = 1) -> Callable:
     """``step`` vmapped over windows (B, 30, 15), commands and keys (B,), jitted."""
-    config = step_config(impl, n, "mc", h)
+    config = step_config(impl, n, "mc", h, unroll)
     fn = jax.vmap(partial(step_module.step, config=config), in_axes=(None, 0, 0, 0))
     return jax.jit(traced_with(impl, fn))
 
@@ -45,11 +45,13 @@ def batch_inputs(h: int, batch: int):
     return params, windows, stack_commands([command] * batch), jax.random.split(key, batch)
 
 
-def measure_batch(impl: str, h: int, n: int, batch: int, timing: Timing) -> dict:
+def measure_batch(impl: str, h: int, n: int, batch: int, timing: Timing,
+                  unroll: int = 1) -> dict:
     """One throughput row: B steps per call."""
     args = batch_inputs(h, batch)
-    rounds, first = time_calls(batched_controller_step(impl, n, h), args, timing)
+    rounds, first = time_calls(batched_controller_step(impl, n, h, unroll), args, timing)
     row = {"impl": impl, "what": "batch", "mode": "mc", "h": h, "n": n, "batch": batch,
+           "unroll": unroll,
            **report.summarize(rounds), "compile_s": first}
     flops = batch * model_cost(FEMConfig(hidden=h), CPMConfig(), n_samples=n).flops
     row["gflops"] = flops / (row["median_ms"] * 1e-3) / 1e9
@@ -58,14 +60,15 @@ def measure_batch(impl: str, h: int, n: int, batch: int, timing: Timing) -> dict
 
 
 def run_throughput(impls: Sequence[str], batches: Sequence[int], *, h: int = 32, n: int = 256,
-                   timing: Timing, progress: Callable[[str], None] = lambda _: None) -> dict:
+                   timing: Timing, unroll: int = 1,
+                   progress: Callable[[str], None] = lambda _: None) -> dict:
     """The throughput document: one row per (impl, B)."""
     impls = [fused.resolve_impl(i) if i == "auto" else i for i in impls]
     doc = report.new_document("throughput", {
         "impls": list(impls), "h": h, "n": n, "batches": list(batches),
-        "repeats": timing.repeats, "rounds": timing.rounds})
+        "repeats": timing.repeats, "rounds": timing.rounds, "unroll": unroll})
     for impl in impls:
         for batch in batches:
             progress(f"batch {impl} B={batch}")
-            doc["results"].append(measure_batch(impl, h, n, batch, timing))
+            doc["results"].append(measure_batch(impl, h, n, batch, timing, unroll))
     return report.finish(doc)

@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baselines", default="auto",
                         help="paper-deployment replicas to run side by side: 'auto' (those "
                         "installed), 'none', or a comma list of tflite, onnxruntime")
+    parser.add_argument("--unroll", type=int, default=1,
+                        help="lax.scan unroll of the LSTM recurrence (xla/reference impls)")
     parser.add_argument("--repeats", type=int, default=None, help="timed calls per round")
     parser.add_argument("--rounds", type=int, default=None, help="rounds of timed calls")
 
@@ -76,13 +78,13 @@ def run(args: argparse.Namespace) -> int:
         hs = args.h or ([32] if args.quick else [16, 32, 64])
         ns = args.n or ([32, 256] if args.quick else [32, 256, 1024])
         doc = run_latency(impls, hs, ns, timing=timing, baselines=_baselines(args.baselines),
-                          progress=progress)
+                          unroll=args.unroll, progress=progress)
     else:
         on_cpu = jax.default_backend() == "cpu"
         batches = args.batches or ([1, 16] if args.quick else
                                    [1, 16, 64, 256] if on_cpu else [1, 64, 1024, 4096])
         doc = run_throughput(impls, batches, h=(args.h or [32])[0], n=(args.n or [256])[0],
-                             timing=timing, progress=progress)
+                             timing=timing, unroll=args.unroll, progress=progress)
     if args.json:
         write_json(doc, args.json)
     print(format_table(doc))

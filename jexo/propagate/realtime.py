@@ -13,7 +13,9 @@ the controller wants the last 300 ms at 100 Hz. :func:`serve_step` ingests ONE r
 3. every ``step_every``-th sample, once the window is full, run the controller ``step``
    (``lax.cond``; under ``vmap`` both branches run);
 4. return the latest Reference, or, in any fallback, that Reference with K = D = 0
-   (transparent: the impedance law then asks for zero interaction torque).
+   (transparent: the impedance law then asks for zero interaction torque). A step that
+   returns NaN/inf is dropped (``bad_output``), and a step slower than its deadline
+   (``late``, measured by the wrapper) makes the loop transparent until the next good step.
 
 It never raises on data. The state is a pytree, so the same function runs under ``jit`` in
 a Python loop (:class:`RealtimeController`), a UDP server, or an MJX ``lax.scan`` rollout.
@@ -45,8 +47,8 @@ from jexo.x2_constants import HIP_LIMIT_DEG, KNEE_LIMIT_DEG, SHANK_LENGTH_M, THI
 RAW_COLUMNS = (*names.JOINTS, *names.JOINT_VELOCITIES, "trunk", *names.INTERACTION_TORQUES,
                *names.FOOT_LOADS)
 
-STATUS_NAMES = ("ok", "window_filling", "bad_sensor", "sensor_gap", "late")
-OK, WINDOW_FILLING, BAD_SENSOR, SENSOR_GAP, LATE = range(len(STATUS_NAMES))
+STATUS_NAMES = ("ok", "window_filling", "bad_sensor", "sensor_gap", "late", "bad_output")
+OK, WINDOW_FILLING, BAD_SENSOR, SENSOR_GAP, LATE, BAD_OUTPUT = range(len(STATUS_NAMES))
 
 
 def _default_bounds() -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -126,7 +128,7 @@ class RealtimeState(NamedTuple):
     since_step: Array  # () samples since the last step
     reference: Reference  # latest computed Reference (zeros before the first step)
     status: Array  # () int32 code into STATUS_NAMES of the last tick
-    late: Array  # () bool: the last step missed its deadline (set by the wrapper)
+    held: Array  # () int32: a fallback held until the next good step (LATE, BAD_OUTPUT) or OK
     counters: Counters
 
 
@@ -139,7 +141,7 @@ def init_state(config: RealtimeConfig = DEFAULT_REALTIME_CONFIG) -> RealtimeStat
         window=jnp.zeros((config.window_length, n_channels), jnp.float32), head=i0, filled=i0,
         last_raw=jnp.zeros(n_raw, jnp.float32), started=jnp.zeros((), bool), to_grid=f0,
         pending=f0, since_step=i0, reference=reference,
-        status=jnp.asarray(WINDOW_FILLING, jnp.int32), late=jnp.zeros((), bool),
+        status=jnp.asarray(WINDOW_FILLING, jnp.int32), held=jnp.asarray(OK, jnp.int32),
         counters=Counters(i0, i0, i0, i0, i0))
 
 
@@ -208,19 +210,24 @@ def serve_step(state: RealtimeState, sample: Sample, command: CommandArrays, key
         since_step=state.since_step + 1)
 
     run = good & (state.filled == length) & (state.since_step >= config.step_every)
-    reference = jax.lax.cond(run, lambda: step_fn(ordered_window(state), command, key),
-                             lambda: state.reference)
+    fresh = jax.lax.cond(run, lambda: step_fn(ordered_window(state), command, key),
+                         lambda: state.reference)
+    # A step that returns NaN/inf is not kept: fall back until the next good step.
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in fresh]))
+    reference = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), fresh,
+                                       state.reference)
     steps = state.counters.steps + run.astype(jnp.int32)
-    late = state.late & ~run  # a fresh step clears it; the wrapper sets it if that was late
+    # A good step clears a held fallback; the wrapper sets LATE if that step was late.
+    held = jnp.where(run, jnp.where(finite, OK, BAD_OUTPUT), state.held)
     status = jnp.select(
         [~good, restart & (gap > config.max_gap_s),
-         (state.filled < length) | (steps == 0), late],
-        [BAD_SENSOR, SENSOR_GAP, WINDOW_FILLING, LATE], OK).astype(jnp.int32)
+         (state.filled < length) | (steps == 0), held != OK],
+        [BAD_SENSOR, SENSOR_GAP, WINDOW_FILLING, held], OK).astype(jnp.int32)
     c = state.counters
     counters = Counters(samples=c.samples + 1, rejected=c.rejected + (~good).astype(jnp.int32),
                         grid_points=c.grid_points + n_emit, steps=steps,
                         fallbacks=c.fallbacks + (status != OK).astype(jnp.int32))
-    state = state._replace(reference=reference, status=status, late=late, counters=counters,
+    state = state._replace(reference=reference, status=status, held=held, counters=counters,
                            since_step=jnp.where(run, 0, state.since_step))
     output = jax.tree_util.tree_map(lambda a, b: jnp.where(status == OK, a, b), reference,
                                     transparent(reference))
@@ -270,14 +277,18 @@ class RealtimeController:
         # Committed to one device from the start: the jitted call's outputs are, and a state
         # whose placement changes between calls would be compiled again.
         self._device = jax.devices()[0]
-        self.state = jax.device_put(init_state(config), self._device)
-        self._last_time: float | None = None
-        self.latencies: list[float] = []
-        self.deadline_misses = 0
+        self.reset()
         # Compile now, with the argument types push uses (numpy inputs, this state's types).
         warm = Sample(np.float32(0.0), np.zeros(len(RAW_COLUMNS), np.float32))
         jax.block_until_ready(self._serve(controller.params, self.state, warm, self.command,
                                           self._key))
+
+    def reset(self) -> None:
+        """A new stream: empty window, no previous sample time, zero reference, no stats."""
+        self.state = jax.device_put(init_state(self.config), self._device)
+        self._last_time: float | None = None
+        self.latencies: list[float] = []
+        self.deadline_misses = 0
 
     @property
     def command(self) -> CommandArrays:
@@ -311,8 +322,8 @@ class RealtimeController:
         if latency > self.deadline_s:
             self.deadline_misses += 1
             if stepped:
-                state = state._replace(late=jax.device_put(np.True_, self._device),
-                                       status=jax.device_put(np.int32(LATE), self._device))
+                late = jax.device_put(np.int32(LATE), self._device)
+                state = state._replace(held=late, status=late)
                 status, reference = LATE, jax.device_get(transparent(reference))
         if np.isfinite(dt) and dt > 0 or self._last_time is None:
             self._last_time = float(t)

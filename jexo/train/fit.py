@@ -43,9 +43,9 @@ from jexo.train.subsets import member_sample_mask, member_subjects, split_subjec
 from jexo.x2_constants import D_S, K_S
 
 
-def _train_stage(name: str, apply_fn, params, optim: OptimConfig, x, y, sample_mask,
-                 x_val, y_val, key, *, penalty_fn=None, progress: bool, log: list,
-                 log_file=None) -> tuple[Any, dict]:
+def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim: OptimConfig,
+                 x, y, sample_mask, x_val, y_val, key, *, penalty_fn=None, progress: bool,
+                 log: list, log_file=None) -> tuple[Any, dict]:
     """Train one stacked ensemble to early stopping; returns (best params, stage summary)."""
     from tqdm.auto import tqdm
 
@@ -85,11 +85,13 @@ def _train_stage(name: str, apply_fn, params, optim: OptimConfig, x, y, sample_m
         if not active.any():
             break
     bar.close()
-    best_epoch = np.asarray(state.best_loss)
+    best_epoch = np.asarray(state.best_loss)  # (M, H) normalised MSE
     summary = {
         "epochs": int(state.epoch),
         "seconds": round(time.perf_counter() - start, 2),
         "best_val_loss_per_member": np.mean(best_epoch, axis=1).round(6).tolist(),
+        "best_val_loss_per_head": dict(zip(head_names, np.mean(best_epoch, axis=0).round(6)
+                                           .tolist(), strict=True)),
         "stopped_early_nets": int((~np.asarray(state.active)).sum()),
         "nets": members * heads,
     }
@@ -158,7 +160,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
     log_file = open(log_path, "w") if log_path is not None else None  # noqa: SIM115
     try:
         fem, fem_summary = _train_stage(
-            "FEM", partial(fem_apply, cfg=config.fem),
+            "FEM", FEATURES, partial(fem_apply, cfg=config.fem),
             _init(fem_ensemble_init, next(keys), config.fem, config.members, len(FEATURES)),
             config.fem_optim, norm_windows(train_rows), norm_features(train_rows), sample_mask,
             norm_windows(val_rows), norm_features(val_rows), next(keys),
@@ -170,7 +172,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         # An interpolated pair is for the members that may see both of its parents.
         aug_mask = sample_mask[:, aug.anchor] & sample_mask[:, aug.partner]
         cpm, cpm_summary = _train_stage(
-            "CPM", partial(cpm_apply, cfg=config.cpm),
+            "CPM", OUTPUTS, partial(cpm_apply, cfg=config.cpm),
             _init(cpm_ensemble_init, next(keys), config.cpm, config.members, len(OUTPUTS)),
             config.cpm_optim, np.concatenate([cpm_x, aug.features]),
             np.concatenate([cpm_y, aug.kinematics]),

@@ -14,6 +14,7 @@ const HISTORY_S = 10;
 
 const history = [];  // {t, mu, sigma} in SI units
 let features = [];
+let lastSeq = null, lastSampleAt = 0;  // the newest sample seen, and when
 let pending = 0;  // requests in flight: don't let the stream overwrite what the user set
 window.jexo = {frames: 0, state: null};  // for tests and the curious
 
@@ -117,6 +118,16 @@ function onState(state) {
   syncCommand(state.command);
   if (!state.mu_f) return;
   features = state.features;
+  const sampleKey = `${state.seq}@${state.sample_time_s}`;
+  if (sampleKey === lastSeq) {  // no new sample since the last frame: nothing to plot
+    if (state.server_time_unix_s - lastSampleAt > 0.5) {
+      $("status").textContent = "no samples";
+      $("status").className = "badge warn";
+    }
+    return;
+  }
+  lastSeq = sampleKey;
+  lastSampleAt = state.server_time_unix_s;
   $("stepinfo").textContent = `seq ${state.seq} · step ${fmt(state.step_latency_ms, 2)} ms`;
   history.push({t: state.server_time_unix_s, mu: state.mu_f, sigma: state.sigma_f});
   while (history.length && history[0].t < state.server_time_unix_s - HISTORY_S) history.shift();
