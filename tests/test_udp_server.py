@@ -10,7 +10,6 @@ import sys
 import time
 import urllib.error
 import urllib.request
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,7 @@ from jexo.serve.protocol import (
     pack_sensor,
     unpack_reference,
 )
-from jexo.serve.server import JexoServer, load_realtime, reset_realtime
+from jexo.serve.server import JexoServer, load_realtime
 from jexo.serve.session import Session
 from jexo.serve.udp import SequenceTracker
 
@@ -86,10 +85,10 @@ def realtime(tmp_path_factory):
 
 @pytest.fixture
 def server(realtime):
-    reset_realtime(realtime)  # a fresh stream for every test
+    realtime.reset()  # a fresh stream for every test
     controller = RecordingController(realtime)
     server = JexoServer(controller, session=RecordingSession(),
-                        reset=partial(reset_realtime, realtime))
+                        reset=realtime.reset)
     server.start()
     yield server
     server.stop()

@@ -25,6 +25,7 @@ so that float32 state never holds a large absolute time.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from dataclasses import dataclass
@@ -287,7 +288,8 @@ class RealtimeController:
         """A new stream: empty window, no previous sample time, zero reference, no stats."""
         self.state = jax.device_put(init_state(self.config), self._device)
         self._last_time: float | None = None
-        self.latencies: list[float] = []
+        # Bounded: a server runs for hours; the last 100k samples (5 min at 333 Hz) suffice.
+        self.latencies: collections.deque[float] = collections.deque(maxlen=100_000)
         self.deadline_misses = 0
 
     @property

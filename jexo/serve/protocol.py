@@ -60,6 +60,7 @@ STATUS_CODES = {
     "sensor_gap": 3,  # a gap in the stream: the window restarts
     "late": 4,  # the step missed its deadline
     "error": 5,  # the controller raised; the server kept running
+    "bad_output": 6,  # the step returned NaN/inf; transparent until the next good step
     "other": 255,  # a fallback reason this protocol version has no code for
 }
 STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}

@@ -15,15 +15,13 @@ import signal
 import socket
 import threading
 from collections.abc import Callable
-from functools import partial
 
-import jax
 import numpy as np
 import uvicorn
 
 from jexo.names import SENSOR_RATE_HZ
 from jexo.propagate.controller import load
-from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController, init_state
+from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController
 from jexo.serve.metrics import SENSOR_PERIOD_S, Metrics
 from jexo.serve.session import Session
 from jexo.serve.udp import RealtimeLike, UdpServer
@@ -64,16 +62,7 @@ def warm_up(realtime, seconds: float = 0.4) -> None:
         realtime.deadline_s = 0.0 if i < n else math.inf  # late steps, then on-time ones
         realtime.push(np.zeros(len(RAW_COLUMNS)), i / SENSOR_RATE_HZ)
     realtime.deadline_s = deadline_s
-    reset_realtime(realtime)
-
-
-def reset_realtime(realtime) -> None:
-    """Start a new stream: empty window, no previous sample time, zero reference, no stats."""
-    # Committed to the device like the state a push returns, so no new compilation.
-    realtime.state = jax.device_put(init_state(realtime.config), jax.devices()[0])
-    realtime._last_time = None  # RealtimeController has no public reset (yet)
-    realtime.latencies.clear()
-    realtime.deadline_misses = 0
+    realtime.reset()
 
 
 class _Uvicorn(uvicorn.Server):
@@ -99,7 +88,7 @@ class JexoServer:
         # Count deadline misses against the loop's own deadline, where it has one.
         self.metrics = Metrics(deadline_s=getattr(controller, "deadline_s", SENSOR_PERIOD_S))
         if reset is None and isinstance(controller, RealtimeController):
-            reset = partial(reset_realtime, controller)
+            reset = controller.reset
         self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

@@ -16,6 +16,7 @@ import numpy as np
 from jexo.propagate.command import Command, CommandArrays, as_command_arrays
 from jexo.sim.anthropometry import Body
 from jexo.sim.rollout import PLAN_RATE_HZ, Condition, Plan, RolloutConfig
+from jexo.sim.terrain import from_footholds
 from jexo.sim.x2_model import body_leaves, layout, load_mj_model
 
 ANKLE_LIMIT_RAD = 0.6  # x2.xml ankle range
@@ -42,21 +43,34 @@ def make_plan(q: np.ndarray, phase: np.ndarray, pelvis_x: np.ndarray, pelvis_z: 
     return Plan(*(np.asarray(a, np.float32) for a in (q, dq, ddq, harness, phase)))
 
 
-def intent_plan(subject, segments: Sequence, seed: int = 0) -> tuple[Body, Plan]:
-    """The wearer's body and plan for ``segments`` from the synthetic gait generator.
+def intent_plan(subject, segments: Sequence, seed: int = 0) -> tuple[Body, Plan, np.ndarray]:
+    """The wearer's body, plan and terrain for ``segments`` from the synthetic generator.
 
     ``subject`` is a :class:`jexo.data.synthetic.subjects.Subject`, ``segments`` a list of
     :class:`jexo.data.synthetic.terrain.Segment` (speed, terrain, and the intent's step
-    length / clearance / step velocity, if set).
+    length / clearance / step velocity, if set). The terrain boxes lie under the planned
+    mid-stance footholds (:func:`jexo.sim.terrain.from_footholds`): level ground gives none.
     """
     from jexo.data.synthetic.intent import intended_gait
-    from jexo.names import JOINTS
+    from jexo.names import JOINTS, SIDES
 
     gait = intended_gait(subject, list(segments), rate_hz=PLAN_RATE_HZ, seed=seed)
     q = np.stack([gait[j] for j in JOINTS], axis=1)
     phase = np.stack([gait["phase_l"], gait["phase_r"]], axis=1)
     plan = make_plan(q, phase, gait["pelvis_x"], gait["pelvis_z"], gait["trunk"])
-    return Body.from_subject(subject), plan
+    xs, zs = [], []
+    for side in SIDES:
+        strikes, offs = gait["heel_strikes"][side], gait["toe_offs"][side]
+        for hs in strikes:
+            later = offs[offs > hs]
+            mid = 0.5 * (hs + later[0]) if len(later) else hs
+            xs.append(np.interp(mid, gait["time"], gait[f"ankle_x_{side}"]))
+            zs.append(np.interp(mid, gait["time"], gait[f"ankle_z_{side}"])
+                      - subject.ankle_height_m)
+    # The floor plane is the lowest ground: a descent is lifted onto boxes above it.
+    lift = max(0.0, -float(np.min(zs)))
+    plan = plan._replace(harness=plan.harness + np.float32([0.0, lift, 0.0, 0.0]))
+    return Body.from_subject(subject), plan, from_footholds(np.array(xs), np.array(zs) + lift)
 
 
 def initial_qpos(body: Body, plan: Plan) -> np.ndarray:

@@ -46,12 +46,13 @@ def paper_protocol(stage_s: float = 8.0) -> tuple[Stage, ...]:
 
 
 def run_scenario(model, params, controller, stages=None, *, subject=None, config=None,
-                 seed: int = 0) -> dict:
-    """Run ``stages`` (default :func:`paper_protocol`) as one loop.
+                 seed: int = 0, stairs: bool = True) -> dict:
+    """Run ``stages`` (default :func:`paper_protocol`) as one loop, then stairs up and down.
 
-    Returns ``{"stages": [{"name", "start_s", "end_s", **metrics}], "trace": Trace}`` with
-    the metrics of :func:`jexo.sim.metrics.trace_summary` per stage (the first second after
-    a change is left out, the loop's transient).
+    Returns ``{"stages": [{"name", "start_s", "end_s", **metrics}], "trace": Trace,
+    "stairs": [...]}`` with the metrics of :func:`jexo.sim.metrics.trace_summary` per stage
+    (the first second after a change is left out, the loop's transient) and, if ``stairs``,
+    the same for :func:`run_stairs` (``"stairs_traces"`` holds their traces).
     """
     import jax
 
@@ -61,7 +62,6 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
     from jexo.sim.plan import intent_plan, make_condition, stack_conditions
     from jexo.sim.rollout import RolloutConfig, batch_rollout
     from jexo.sim.sweep import INTENT_PAD_S
-    from jexo.sim.terrain import level
 
     stages = tuple(stages or paper_protocol())
     subject = subject or make_subject("scenario")
@@ -70,12 +70,12 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
     segments = [Segment(s.duration_s, speed_m_s=s.speed_m_s) for s in stages]
     segments[-1] = dataclasses.replace(segments[-1],
                                        duration_s=segments[-1].duration_s + INTENT_PAD_S)
-    body, plan = intent_plan(subject, segments, seed=seed)
+    body, plan, terrain = intent_plan(subject, segments, seed=seed)
     ends = np.cumsum([s.duration_s for s in stages])
     update_s = config.tick_s * config.ticks_per_update
     stage_of = np.searchsorted(ends, np.arange(config.updates) * update_s, side="right")
     stage_of = np.minimum(stage_of, len(stages) - 1)
-    condition = make_condition(body, plan, level(), config=config,
+    condition = make_condition(body, plan, terrain, config=config,
                                commands=[stages[i].command() for i in stage_of],
                                closed_loop=[float(stages[i].closed) for i in stage_of],
                                seed=seed)
@@ -87,4 +87,52 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
         start = end - stage.duration_s
         out.append({"name": stage.name, "start_s": float(start), "end_s": float(end),
                     **trace_summary(trace, start + 1.0, end)})
-    return {"stages": out, "trace": trace}
+    report = {"stages": out, "trace": trace}
+    if stairs:
+        report["stairs"], report["stairs_traces"] = run_stairs(
+            model, params, controller, subject=subject, config=config, seed=seed)
+    return report
+
+
+STAIR_RISE_M = 0.16
+STAIR_SPEED_M_S = 0.2
+APPROACH_S, STAIRS_S, LANDING_S = 2.0, 3.0, 2.0  # 4-5 steps of 0.28 m at 0.2 m/s
+
+
+def run_stairs(model, params, controller, *, subject=None, config=None, seed: int = 0,
+               rise_m: float = STAIR_RISE_M):
+    """Closed-loop stairs up and down (level approach, stairs, landing), in one batch.
+
+    Returns (metrics per direction over the stairs part, traces stacked [up, down]).
+    """
+    import jax
+
+    from jexo.data.synthetic.subjects import make_subject
+    from jexo.data.synthetic.terrain import Segment
+    from jexo.data.synthetic.terrain import stairs as staircase
+    from jexo.sim.metrics import trace_summary
+    from jexo.sim.plan import intent_plan, make_condition, stack_conditions
+    from jexo.sim.rollout import RolloutConfig, batch_rollout
+    from jexo.sim.sweep import INTENT_PAD_S
+
+    subject = subject or make_subject("scenario")
+    total = APPROACH_S + STAIRS_S + LANDING_S
+    config = dataclasses.replace(config or RolloutConfig(), duration_s=total)
+    conds = []
+    for rise in (rise_m, -rise_m):
+        segments = [Segment(APPROACH_S, speed_m_s=STAIR_SPEED_M_S),
+                    Segment(STAIRS_S, terrain=staircase(rise), speed_m_s=STAIR_SPEED_M_S),
+                    Segment(LANDING_S + INTENT_PAD_S, speed_m_s=STAIR_SPEED_M_S)]
+        body, plan, terrain = intent_plan(subject, segments, seed=seed)
+        conds.append(make_condition(body, plan, terrain, config=config, seed=seed))
+    result = batch_rollout(model, params, stack_conditions(conds), controller=controller,
+                           config=config)
+    traces = jax.tree.map(np.asarray, result.trace)
+    out = []
+    for i, name in enumerate(("stairs up", "stairs down")):
+        trace = jax.tree.map(lambda x, i=i: x[i], traces)
+        start, end = APPROACH_S, APPROACH_S + STAIRS_S
+        fell = bool(np.asarray(result.acc.fell)[i])
+        out.append({"name": name, "start_s": start, "end_s": end, "fell": fell,
+                    **trace_summary(trace, start, end)})
+    return out, traces

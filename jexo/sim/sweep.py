@@ -129,12 +129,11 @@ def command_for(row: dict) -> Command:
 def conditions(rows: list[dict], spec: SweepSpec, config) -> list:
     """Rollout conditions for design rows (level ground; intents cached per subject/speed)."""
     from jexo.sim.plan import make_condition
-    from jexo.sim.terrain import level
 
     out = []
     for row in rows:
-        body, plan = _intent(spec.seed, row["subject"], row["speed"], spec.duration_s)
-        out.append(make_condition(body, plan, level(), config=config,
+        body, plan, terrain = _intent(spec.seed, row["subject"], row["speed"], spec.duration_s)
+        out.append(make_condition(body, plan, terrain, config=config,
                                   commands=command_for(row), closed_loop=row["closed"],
                                   k_scale=row["k_scale"], d_scale=row["d_scale"],
                                   seed=spec.seed * 100_003 + row["mc"]))

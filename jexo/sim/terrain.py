@@ -71,6 +71,39 @@ def stairs(rise_m: float, tread_m: float = 0.28, steps: int = 5, start_x: float 
     return boxes
 
 
+def from_footholds(ankle_x, surface_z, tread_m: float = 0.28,
+                   foot_centre_m: float = 0.075) -> np.ndarray:
+    """Boxes under a walker's planned footholds (stairs from the synthetic planner).
+
+    ``ankle_x``, ``surface_z``: stance ankle x [m] and the ground height under it [m], any
+    order. Footholds above the floor get a box one tread long centred on the foot
+    (``foot_centre_m`` ahead of the ankle); consecutive footholds at one height (a landing)
+    share one box, and the first and last boxes extend 1.5 m outwards (the start platform of
+    a descent, the top landing of an ascent). Raises ValueError beyond 6 boxes.
+    """
+    order = np.argsort(ankle_x)
+    x = np.asarray(ankle_x, np.float64)[order] + foot_centre_m
+    z = np.round(np.asarray(surface_z, np.float64)[order], 3)
+    groups = []  # [x_first, x_last, height]
+    for xi, zi in zip(x, z, strict=True):
+        if groups and abs(groups[-1][2] - zi) < 0.01:
+            groups[-1][1] = xi
+        else:
+            groups.append([xi, xi, zi])
+    raised = [g for g in groups if g[2] > 0.01]
+    if len(raised) > TERRAIN_BOXES:
+        raise ValueError(f"{len(raised)} foothold levels; the model has {TERRAIN_BOXES} boxes")
+    boxes = level()
+    for i, (first, last, height) in enumerate(raised):
+        lo, hi = first - 0.5 * tread_m, last + 0.5 * tread_m
+        if groups.index([first, last, height]) == 0:
+            lo -= 1.5
+        if groups.index([first, last, height]) == len(groups) - 1:
+            hi += 1.5
+        boxes[i] = (0.5 * (lo + hi), 0.5 * height, 0.5 * (hi - lo), 0.5 * height, 0.0)
+    return boxes
+
+
 def make_terrain(kind: str, **kwargs) -> np.ndarray:
     """A terrain by name (:data:`TERRAINS`) with its defaults: 5 deg ramps, 16 cm stairs."""
     if kind == "level":

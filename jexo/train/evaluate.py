@@ -4,6 +4,9 @@ Keys of the dict :func:`evaluate` returns (dotted = nested; units in brackets):
 
 - ``fem_mae.<feature>`` for the 8 step features (``step_height_l`` ... ``step_velocity_r``):
   mean absolute error of the FEM ensemble mean [m or m/s].
+- ``fem_median_ae.<feature>``: the median absolute error [m or m/s] (robust to the few
+  strides whose labels jump, e.g. at terrain transitions).
+- ``fem_mae_by_condition.<condition>.<feature>``: the MAE per trial condition.
 - ``phase_error_pct.l`` / ``.r``: mean circular gait-phase error [% of the cycle].
 - ``cpm_r2.<output>`` and ``cpm_r2.overall``: R² of the CPM ensemble mean on the
   ground-truth features vs the true kinematics (the paper's CPM figure); overall is the
@@ -32,7 +35,7 @@ import numpy as np
 
 from jexo.data.dataset import Dataset
 from jexo.models.artefact import ArtefactMeta, ControllerParams, load_artefact
-from jexo.names import FEATURES, OUTPUTS, SIDES
+from jexo.names import FEATURES, OUTPUTS, SIDES, TRIAL_CONDITIONS
 from jexo.propagate.montecarlo import propagate_monte_carlo
 from jexo.propagate.step import StepConfig, cpm_ensemble_physical, feature_gaussian
 from jexo.train import metrics
@@ -151,8 +154,17 @@ def summarize(pred: dict[str, np.ndarray], data: Dataset,
     fem_cov2 = metrics.coverage(pred["mu_f"], pred["sigma_f"], true_f, 2.0)
     fem_cal["per_feature"] = {"coverage_2sigma": dict(zip(FEATURES, fem_cov2.tolist(),
                                                           strict=True))}
+    by_condition = {}
+    for c in np.unique(data.condition):
+        rows = data.condition == c
+        mae_c = metrics.mean_absolute_error(pred["mu_f"][rows], true_f[rows])
+        by_condition[TRIAL_CONDITIONS[c]] = {f: float(mae_c[FEATURES.index(f)])
+                                             for f in STEP_FEATURES}
+    median = np.median(np.abs(pred["mu_f"] - true_f), axis=0)
     return {
         "fem_mae": {f: float(mae[FEATURES.index(f)]) for f in STEP_FEATURES},
+        "fem_median_ae": {f: float(median[FEATURES.index(f)]) for f in STEP_FEATURES},
+        "fem_mae_by_condition": by_condition,
         "phase_error_pct": phase,
         "cpm_r2": r2(pred["cpm_true"]),
         "controller_r2": r2(pred["mean"]),
