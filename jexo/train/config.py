@@ -72,11 +72,10 @@ class TrainConfig:
 _CPU = TrainConfig(
     name="cpu",
     fem=FEMConfig(hidden=8, dense=16),
-    cpm=CPMConfig(widths=(64, 32, 16, 8)),
     # 72 bi-LSTMs dominate: ~0.6 MFLOP per window and net for a training step at hidden=8.
-    fem_optim=OptimConfig(learning_rate=3e-3, batch_size=128, max_epochs=10, patience=3,
+    fem_optim=OptimConfig(learning_rate=3e-3, batch_size=128, max_epochs=16, patience=3,
                           max_steps_per_epoch=15),
-    cpm_optim=OptimConfig(learning_rate=2e-3, max_epochs=40, patience=6,
+    cpm_optim=OptimConfig(learning_rate=2e-3, max_epochs=60, patience=6,
                           max_steps_per_epoch=60),
     max_validation_samples=1500,
     sigma_max_samples=64,
