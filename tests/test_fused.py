@@ -38,6 +38,16 @@ def _fns(impl):
     return fused.ensemble_fns(impl)
 
 
+@needs_compiler
+def test_vmapped_cpm_kernel_equals_reference():
+    params = cpm_ensemble_init(jax.random.PRNGKey(5), CPMConfig(), members=2, heads=3)
+    feats = jax.random.normal(jax.random.PRNGKey(6), (4, 9, 12))
+    got = jax.jit(jax.vmap(lambda f: fused.cpm_ensemble_apply_kernel(params, f)))(feats)
+    want = jax.jit(jax.vmap(lambda f: cpm_ensemble_apply(params, f)))(feats)
+    assert got.shape == (4, 2, 3, 9)
+    np.testing.assert_allclose(got, want, atol=ATOL)
+
+
 def _numpy_bilstm(x, w_in, w_rec, b):
     """Textbook bidirectional LSTM in float64, one net: x (T, I) -> (T, 2H)."""
     steps, hidden = x.shape[0], w_rec.shape[1]

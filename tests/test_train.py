@@ -16,7 +16,8 @@ from jexo.train.subsets import member_sample_mask, member_subjects, split_subjec
 
 # Deterministic head (no noise, no dropout) so a plain reference needs no key bookkeeping.
 CFG = CPMConfig(widths=(6, 5, 4, 3), dropout=0.0, noise_std=0.0)
-M, H, B = 2, 3, 16
+M, H, B = 2, 3, 8
+PATIENCE = 2
 
 
 def apply_head(params, x, *, key=None, train=False):
@@ -32,13 +33,18 @@ def net(params, m, h):
     return jax.tree.map(lambda a: a[m, h], params)
 
 
-def test_stacked_step_equals_sequential_single_net_steps():
+@pytest.fixture(scope="module")
+def trainer():
+    """One trainer for the unit tests, so its jitted step compiles once."""
+    return make_ensemble_trainer(apply_head, optax.adam(1e-2), patience=PATIENCE)
+
+
+def test_stacked_step_equals_sequential_single_net_steps(trainer):
     rng = np.random.default_rng(0)
     x = rng.normal(size=(M, B, 12)).astype(np.float32)
     y = rng.uniform(-0.8, 0.8, size=(M, B, H)).astype(np.float32)
     w = (rng.random((M, B)) < 0.7).astype(np.float32)
-    opt = optax.adam(1e-2)
-    trainer = make_ensemble_trainer(apply_head, opt, patience=3)
+    opt = optax.adam(1e-2)  # the fixture's optimiser
     params = stacked_params()
     state = trainer.init(params)
     key = jax.random.key(1)
@@ -49,26 +55,27 @@ def test_stacked_step_equals_sequential_single_net_steps():
         preds = jnp.stack([apply_head(p, xs[i]) for i in range(B)])
         return jnp.sum(ws * (preds - ys) ** 2) / jnp.sum(ws)
 
-    ref_grad = jax.jit(jax.grad(ref_loss))  # jit only to compile the plain loop once
+    @jax.jit  # jit only to compile the plain single-net step once
+    def ref_step(p, s, xs, ys, ws):
+        u, s = opt.update(jax.grad(ref_loss)(p, xs, ys, ws), s, p)
+        return optax.apply_updates(p, u), s
+
     for m in range(M):
         for h in range(H):
             p = net(params, m, h)
             s = opt.init(p)
             for _ in range(3):
-                g = ref_grad(p, x[m], y[m, :, h], w[m])
-                u, s = opt.update(g, s, p)
-                p = optax.apply_updates(p, u)
+                p, s = ref_step(p, s, x[m], y[m, :, h], w[m])
             got = net(state.params, m, h)
             for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(p), strict=True):
                 np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6)
 
 
-def test_member_only_learns_from_its_own_samples():
+def test_member_only_learns_from_its_own_samples(trainer):
     rng = np.random.default_rng(1)
     x = np.broadcast_to(rng.normal(size=(B, 12)), (M, B, 12)).astype(np.float32)
     y = rng.uniform(-0.5, 0.5, size=(B, H)).astype(np.float32)
     w = np.stack([np.arange(B) < B // 2, np.arange(B) >= B // 2]).astype(np.float32)
-    trainer = make_ensemble_trainer(apply_head, optax.sgd(0.1), patience=3)
     state = trainer.init(stacked_params())
     y_garbage = np.broadcast_to(y, (M, B, H)).copy()
     y_garbage[0, B // 2:] = 0.9  # samples member 0 must not see
@@ -100,8 +107,8 @@ def test_members_get_distinct_user_subsets_and_batches_respect_them():
         member_sample_mask(np.array([val[0]]), train, subjects)
 
 
-def test_early_stopping_stops_and_restores_each_nets_best():
-    trainer = make_ensemble_trainer(apply_head, optax.sgd(0.1), patience=2)
+def test_early_stopping_stops_and_restores_each_nets_best(trainer):
+    assert PATIENCE == 2  # the loss sequence below is written for it
     state = trainer.init(stacked_params())
     # Validation losses per epoch for (member, head): member 0 improves until epoch 1 then
     # worsens; member 1 keeps improving.
@@ -139,12 +146,11 @@ def test_early_stopping_stops_and_restores_each_nets_best():
     assert not np.array_equal(after_leaf[1], before_leaf[1])
 
 
-def test_training_epochs_reduce_every_nets_validation_loss():
+def test_training_epochs_reduce_every_nets_validation_loss(trainer):
     rng = np.random.default_rng(3)
     x = rng.normal(size=(400, 12)).astype(np.float32)
     y = np.tanh(x[:, :H] * 0.5).astype(np.float32)
     mask = np.stack([np.arange(400) < 300, np.arange(400) >= 100])
-    trainer = make_ensemble_trainer(apply_head, optax.adam(1e-2), patience=2)
     state = trainer.init(stacked_params())
     first = np.asarray(trainer.validation_loss(state.params, x[:64], y[:64]))
     key = jax.random.key(0)
@@ -186,7 +192,7 @@ def test_augmentation_interpolates_between_conditions_only():
 # --- end to end: tiny train -> save -> load -> evaluate ------------------------------------
 
 
-def toy_dataset(n_subjects=5, seconds=30.0, seed=0):
+def toy_dataset(n_subjects=5, seconds=12.0, seed=0):
     """A small gait-like dataset: phase-locked joint angles whose size follows the features."""
     from jexo.data.dataset import Dataset
     from jexo.names import TRIAL_CONDITIONS
@@ -271,8 +277,9 @@ def test_tiny_train_save_evaluate_end_to_end(tmp_path):
         np.testing.assert_array_equal(a, b)
 
     held_out = toy_dataset(n_subjects=2, seed=7)
-    from_dir = evaluate(run_dir, held_out, n_samples=8, max_windows=200)
-    in_memory = evaluate((params, meta), held_out, n_samples=8, max_windows=200,
+    n = config.sigma_max_samples  # the step config of sigma_max: no new compilation
+    from_dir = evaluate(run_dir, held_out, n_samples=n, max_windows=200)
+    in_memory = evaluate((params, meta), held_out, n_samples=n, max_windows=200,
                          plots=tmp_path / "plots")
     assert from_dir["fem_mae"] == in_memory["fem_mae"]
     assert set(from_dir["fem_mae"]) == {f"{k}_{s}" for s in "lr" for k in (

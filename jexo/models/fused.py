@@ -123,13 +123,38 @@ def _fem_kernel(params: FEMParams, window: Array) -> Array:
     return out.reshape(members, features)
 
 
-def cpm_ensemble_apply_kernel(params: CPMParams, features: Array,
-                              cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
-    """All CPM heads on (N, 12) -> (members, outputs, N) by the C++ kernel (CPU only)."""
-    del cfg
+def _cpm_kernel(params: CPMParams, features: Array) -> Array:
     members, outputs = params["out"]["b"].shape[:2]
     out = cpu_kernels.mlp(features[None], _cpm_layers(params))  # (G, N, 1)
     return out[..., 0].reshape(members, outputs, -1)
+
+
+@jax.custom_batching.custom_vmap
+def _cpm_kernel_batchable(params: CPMParams, features: Array) -> Array:
+    return _cpm_kernel(params, features)
+
+
+@_cpm_kernel_batchable.def_vmap
+def _cpm_kernel_rule(axis_size, in_batched, params, features):
+    params_batched, features_batched = in_batched
+    if any(jax.tree_util.tree_leaves(params_batched)) or not features_batched:
+        return jax.vmap(_cpm_kernel, in_axes=(
+            jax.tree_util.tree_map(lambda b: 0 if b else None, params_batched),
+            0 if features_batched else None))(params, features), True
+    # B batches of N samples are one batch of B * N rows for every net: one kernel call.
+    batch, n = features.shape[:2]
+    out = _cpm_kernel(params, features.reshape(batch * n, -1))  # (M, O, B * N)
+    return jnp.moveaxis(out.reshape(*out.shape[:2], batch, n), 2, 0), True
+
+
+def cpm_ensemble_apply_kernel(params: CPMParams, features: Array,
+                              cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
+    """All CPM heads on (N, 12) -> (members, outputs, N) by the C++ kernel (CPU only).
+
+    Under ``vmap`` over feature batches (B, N, 12) the B * N rows go through one call.
+    """
+    del cfg
+    return _cpm_kernel_batchable(params, features)
 
 
 # ---- single-window FEM with a vmap rule that switches to the batched layout ------------

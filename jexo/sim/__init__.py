@@ -1,9 +1,10 @@
 """jexo.sim: the X2 and its wearer in MJX, closed-loop batch rollouts of the controller, sweeps.
 
 Modules: ``anthropometry`` (segment inertials), ``x2_model`` (the MJX model per subject),
-``terrain`` (level, ramps, stairs), ``human`` (the virtual wearer and the harness),
-``rollout`` (one closed loop as a ``lax.scan``, vmapped and sharded over conditions),
-``metrics``, ``sweep`` (designs, tables, plots) and ``scenario`` (the paper's Fig. 2 protocol).
+``terrain`` (level, ramps, stairs), ``human`` (the virtual wearer and the harness), ``plan``
+(conditions: intent, harness path, command schedule), ``rollout`` (one closed loop as a
+``lax.scan``, vmapped and sharded over conditions), ``metrics``, ``sweep`` (designs, tables),
+``plots`` (the paper's Figs. 2, 4, 5) and ``scenario`` (the Fig. 2 protocol, stairs).
 """
 
 from __future__ import annotations

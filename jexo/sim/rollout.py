@@ -17,6 +17,12 @@ leaves, the terrain boxes, the plan (the wearer's intended gait and the harness 
 therapist's command schedule, K_S/D_S scales and a PRNG key. :func:`batch_rollout` vmaps
 over conditions and shards them over ``jax.devices()`` with a 1-D ``Mesh`` (no pmap): the same
 code runs on 1 or 8 devices, and over hosts after ``jax.distributed.initialize()``.
+
+Why ``step`` and not ``jexo.propagate.realtime.serve_step``: the real-time loop decides per
+sample whether to run the controller; under ``vmap`` such a conditional computes both
+branches, i.e. a full controller step on every 3 ms tick. Nesting the tick scan inside the
+update scan runs ``step`` only at the update rate, with the same 100 Hz window resampling and
+the same transparent fallback.
 """
 
 from __future__ import annotations
@@ -209,6 +215,7 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         # The 100 Hz window: push the grid point that fell inside this tick, interpolated.
         now_us, before_us = (tick_i + 1) * tick_us, tick_i * tick_us
         sample, foot_load = _sample(d, lay, tau_int)
+        prev = jnp.where(tick_i == 0, sample, prev)  # no sample before the first tick
         grid_us = filled * GRID_US
         due = grid_us <= now_us
         w = ((grid_us - before_us) / tick_us).astype(dtype)
@@ -256,10 +263,9 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
     zeros4 = jnp.zeros(4, dtype)
     zeros12 = jnp.zeros(len(names.FEATURES), dtype)
     ref0 = Reference(zeros12, zeros12, d.qpos[jq], zeros4, zeros4, zeros4)
-    sample0, _ = _sample(d, lay, zeros4)
     window0 = jnp.zeros((names.WINDOW_LENGTH, n_ch), dtype)
-    carry = (d, window0, jnp.zeros((), jnp.int32), sample0, ref0, jnp.zeros((), bool),
-             metrics.init_accumulator(dtype), jnp.zeros((), jnp.int32))
+    carry = (d, window0, jnp.zeros((), jnp.int32), jnp.zeros(n_ch, dtype), ref0,
+             jnp.zeros((), bool), metrics.init_accumulator(dtype), jnp.zeros((), jnp.int32))
     inputs = (cond.command, cond.closed_loop, jnp.arange(cfg.updates))
     carry, trace = jax.lax.scan(update, carry, inputs)
     return Result(acc=carry[6], trace=trace)

@@ -96,7 +96,7 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
 
 STAIR_RISE_M = 0.16
 STAIR_SPEED_M_S = 0.2
-APPROACH_S, STAIRS_S, LANDING_S = 2.0, 3.0, 2.0  # 4-5 steps of 0.28 m at 0.2 m/s
+APPROACH_S, STAIRS_S, LANDING_S = 2.0, 3.0, 2.0  # 0.6 m of stairs: 2-3 steps of 0.28 m
 
 
 def run_stairs(model, params, controller, *, subject=None, config=None, seed: int = 0,
