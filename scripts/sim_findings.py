@@ -31,7 +31,8 @@ EXPERIMENTS = {
                     "a longer step length raises hip ROM"),
 }
 SHOWN = ("rom_hip", "rom_knee", "rms_velocity_hip", "rms_velocity_knee", "power_hip",
-         "power_knee")
+         "power_knee", "reference_rom_hip", "reference_rom_knee")
+SETTLE_S = 1.0  # reference ROM: leave the start out
 
 
 def main(argv=None) -> int:
@@ -65,8 +66,9 @@ def main(argv=None) -> int:
     for factor, (values, rising, claim) in EXPERIMENTS.items():
         spec = parse_spec(f"{factor}={','.join(map(str, values))};subjects={args.subjects};"
                           f"speed={args.speed};duration={args.duration}")
-        rows, _ = run_sweep(model, params, controller, spec, config=config, chunk=args.chunk,
-                            mesh=mesh)
+        rows, result = run_sweep(model, params, controller, spec, config=config,
+                                 chunk=args.chunk, mesh=mesh)
+        _add_reference_rom(rows, result.trace)
         means = {v: {k: float(np.mean([r[k] for r in rows if r[factor] == v])) for k in SHOWN}
                  for v in values}
         falls = sum(r["fell"] or r["unstable"] for r in rows)
@@ -75,9 +77,9 @@ def main(argv=None) -> int:
         report[factor] = {"claim": claim, "values": list(values), "means": means,
                           "holds": holds, "falls": falls}
         print(f"\n{factor} ({claim}); falls/unstable: {falls} of {len(rows)}")
-        print("  value  | " + " | ".join(f"{k:>17}" for k in SHOWN))
+        print("  value  | " + " | ".join(f"{k:>18}" for k in SHOWN))
         for v in values:
-            print(f"  {v:6.3f} | " + " | ".join(f"{means[v][k]:17.4f}" for k in SHOWN))
+            print(f"  {v:6.3f} | " + " | ".join(f"{means[v][k]:18.4f}" for k in SHOWN))
         for k, ok in holds.items():
             print(f"  {k} rises with {factor}: {'HOLDS' if ok else 'does not hold'}")
 
@@ -85,6 +87,15 @@ def main(argv=None) -> int:
     (out / "sim_findings.json").write_text(json.dumps(report, indent=1) + "\n")
     print(f"\nwrote {out / 'sim_findings.png'} and {out / 'sim_findings.json'}")
     return 0
+
+
+def _add_reference_rom(rows, trace):
+    """What the controller asked for: ROM of theta_d (hip, knee; legs averaged) per row."""
+    late = np.asarray(trace.time[0]) > SETTLE_S
+    rom = np.ptp(np.asarray(trace.theta_d)[:, late], axis=1)  # (B, 4)
+    for row, r in zip(rows, rom, strict=True):
+        row["reference_rom_hip"] = float(r[:2].mean())
+        row["reference_rom_knee"] = float(r[2:].mean())
 
 
 def _plot(report, path):

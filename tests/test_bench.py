@@ -8,6 +8,7 @@ import pytest
 
 from jexo.bench import report
 from jexo.cli import main
+from jexo.models import cpu_kernels
 
 ROW_KEYS = {"impl", "what", "mode", "h", "n", "batch", "median_ms", "p50_ms", "p90_ms", "p99_ms",
             "max_ms", "min_ms", "best_median_ms", "samples", "compile_s"}
@@ -39,7 +40,8 @@ def test_ratios_pair_each_jexo_row_with_its_baseline_twin():
 
 def test_bench_latency_cli_writes_valid_json(tmp_path, capsys):
     path = tmp_path / "latency.json"
-    code = main(["bench", "latency", "--impl", "xla", "--h", "4", "--n", "3",
+    impl = "kernel" if cpu_kernels.kernels_available() else "xla"  # kernel: quick to compile
+    code = main(["bench", "latency", "--impl", impl, "--h", "4", "--n", "3",
                  "--baselines", "none", "--repeats", "2", "--rounds", "1", "--quick",
                  "--json", str(path)])
     assert code == 0

@@ -88,7 +88,8 @@ def test_fem_matches_reference_vmap_path_jitted_and_not(impl):
     got = jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg)
     assert got.shape == want.shape == (2, 3)
     np.testing.assert_allclose(got, want, atol=ATOL)
-    np.testing.assert_allclose(fem_fn(params, _window(), cfg), want, atol=ATOL)
+    if impl == "kernel":  # un-jitted too (the xla path op by op is slow to run eagerly)
+        np.testing.assert_allclose(fem_fn(params, _window(), cfg), want, atol=ATOL)
 
 
 @pytest.mark.parametrize(("impl", "hidden"), [  # 8: the kernel's generic (non-AVX) recurrence

@@ -106,3 +106,16 @@ def test_mjx_agrees_with_the_c_engine_over_one_second():
     print(f"MJX vs C over {SECONDS} s: joints {error:.2e} rad, root {root_error:.2e}")
     assert error < JOINT_TOLERANCE_RAD, f"MJX vs C: max joint difference {error:.2e} rad"
     assert root_error < JOINT_TOLERANCE_RAD
+
+
+def test_terrain_boxes_lie_under_the_footholds():
+    from jexo.sim.terrain import from_footholds, stairs, surface_height
+
+    ankle_x = np.array([0.0, 0.3, 0.58, 0.86, 1.14, 1.42])
+    ground = np.array([0.0, 0.0, 0.16, 0.32, 0.48, 0.48])  # floor, 2 steps, landing
+    boxes = from_footholds(ankle_x, ground)
+    np.testing.assert_allclose(surface_height(boxes, ankle_x + 0.075), ground, atol=1e-9)
+    # A built staircase: the n-th tread is n risers high.
+    built = stairs(0.17, tread_m=0.28, steps=3, start_x=1.0)
+    np.testing.assert_allclose(surface_height(built, [0.5, 1.14, 1.42, 1.70, 2.5]),
+                               [0.0, 0.17, 0.34, 0.51, 0.51])

@@ -72,3 +72,19 @@ def test_impedance_pulls_the_joints_toward_the_reference(sweep):
     transparent = next(i for i, r in enumerate(rows) if r["closed"] == 0)
     stiff = next(i for i, r in enumerate(rows) if r["closed"] == 1 and r["k_scale"] == 1.0)
     assert rms_to_reference(stiff) < rms_to_reference(transparent)
+
+
+def test_sweep_spec_gives_a_grid_or_a_random_design():
+    from jexo.errors import ConfigError
+    from jexo.sim.sweep import command_for, design, parse_spec
+
+    rows = design(parse_spec("clearance=0.06,0.1;subjects=3;duration=2"))
+    assert len(rows) == 6 and {r["subject"] for r in rows} == {0, 1, 2}
+    overrides = command_for(rows[0]).overrides
+    assert overrides == {"step_clearance_l": 0.06, "step_clearance_r": 0.06}
+    randoms = design(parse_spec("k_scale=0.5:1.5;closed=0,1;random=50;seed=3"))
+    assert len(randoms) == 50
+    assert all(0.5 <= r["k_scale"] <= 1.5 and r["closed"] in (0.0, 1.0) for r in randoms)
+    for bad in ("foo=1", "clearance=a", "clearance=0.1:0.2", "clearance"):
+        with pytest.raises(ConfigError):
+            parse_spec(bad)

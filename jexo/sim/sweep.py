@@ -58,20 +58,19 @@ def parse_spec(text: str) -> SweepSpec:
         name = name.strip()
         if not sep or not values.strip():
             raise ConfigError(f"sweep spec item {item!r} is not factor=values")
+        if name not in FACTORS and name not in SCALARS and name != "subjects":
+            known = ", ".join([*FACTORS, "subjects", *SCALARS])
+            raise ConfigError(f"unknown sweep factor {name!r}; known: {known}")
         try:
             if name == "subjects":
                 factors["subject"] = tuple(range(int(values)))
             elif name in SCALARS:
                 scalars[name] = type(SCALARS[name])(float(values))
-            elif name in FACTORS:
-                if ":" in values:
-                    lo, hi = (float(v) for v in values.split(":"))
-                    factors[name] = ("range", lo, hi)
-                else:
-                    factors[name] = tuple(float(v) for v in values.split(","))
+            elif ":" in values:
+                lo, hi = (float(v) for v in values.split(":"))
+                factors[name] = ("range", lo, hi)
             else:
-                known = ", ".join([*FACTORS, "subjects", *SCALARS])
-                raise ConfigError(f"unknown sweep factor {name!r}; known: {known}")
+                factors[name] = tuple(float(v) for v in values.split(","))
         except ValueError:
             raise ConfigError(f"sweep spec item {item!r}: values must be numbers") from None
     ranges = [n for n, v in factors.items() if v and v[0] == "range"]

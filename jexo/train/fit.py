@@ -157,7 +157,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
     norm_kinematics = lambda rows: np.asarray(output_scale.normalize(dataset.kinematics[rows]))  # noqa: E731
 
     log: list[dict] = []
-    log_file = open(log_path, "w") if log_path is not None else None  # noqa: SIM115
+    log_file = open(log_path, "w") if log_path is not None else None
     try:
         fem, fem_summary = _train_stage(
             "FEM", FEATURES, partial(fem_apply, cfg=config.fem),
