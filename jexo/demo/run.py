@@ -17,6 +17,8 @@ from pathlib import Path
 
 from jexo.demo.stages import prepare_output, run_stage
 
+EXTERNAL_SEED_OFFSET = 1000  # the external subjects are drawn with seed + this
+
 
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
@@ -29,12 +31,13 @@ class DemoConfig:
     eval_windows: int = 3000
     eval_samples: int = 64
     sim_segment_s: float = 6.0  # simulated seconds per protocol segment
+    sim_samples: int = 64  # Monte-Carlo samples per controller step in the closed loop
     seed: int = 0
 
     @classmethod
     def quick(cls) -> DemoConfig:
         return cls(minutes=1.5, train_preset="tiny", eval_windows=800, eval_samples=32,
-                   sim_segment_s=3.0)
+                   sim_segment_s=3.0, sim_samples=32)
 
 
 def run_demo(out: str | Path, config: DemoConfig, *, force: bool = False,
@@ -58,7 +61,8 @@ def run_demo(out: str | Path, config: DemoConfig, *, force: bool = False,
     _, eval_summary = stage("evaluate", {"windows": config.eval_windows,
                                          "samples": config.eval_samples, **cohort_params},
                             lambda d: _evaluate(d, run_dir, cohort, train_summary, config))
-    _, loop_summary = stage("closed_loop", {"segment_s": config.sim_segment_s, **cohort_params},
+    _, loop_summary = stage("closed_loop", {"segment_s": config.sim_segment_s,
+                                            "samples": config.sim_samples, **cohort_params},
                             lambda d: _closed_loop(d, run_dir, config))
     from jexo.demo.report import write_report
 
@@ -74,7 +78,7 @@ def _cohort(stage_dir: Path, config: DemoConfig) -> dict:
     train = generate_cohort(stage_dir / "train", config.subjects, seed=config.seed,
                             minutes=config.minutes, progress=_dots("cohort"))
     external = generate_cohort(stage_dir / "external", config.external_subjects,
-                               seed=config.seed + 1000, minutes=config.minutes / 2,
+                               seed=config.seed + EXTERNAL_SEED_OFFSET, minutes=config.minutes / 2,
                                progress=_dots("external"))
     print()
     return {"train_trials": len(train), "external_trials": len(external)}
@@ -113,16 +117,77 @@ def _evaluate(stage_dir: Path, run_dir: Path, cohort: Path, train: dict,
         (stage_dir / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
         results[name] = {k: result[k] for k in ("fem_mae", "phase_error_pct", "cpm_r2",
                                                 "calibration", "plots") if k in result}
-    return {**results}
+    results["latency_ms"] = _step_latency_ms(run_dir, validation.windows[0])
+    return results
+
+
+def _step_latency_ms(run_dir: Path, window, repeats: int = 50) -> float:
+    """Median wall time of one full controller step (jitted, warm) on this machine."""
+    import time
+
+    import jax
+    import numpy as np
+
+    from jexo.propagate.controller import load
+
+    controller = load(run_dir)
+    jax.block_until_ready(controller.step(window))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(controller.step(window))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e3)
 
 
 def _closed_loop(stage_dir: Path, run_dir: Path, config: DemoConfig) -> dict:
-    from jexo.sim.protocol import run_protocol
+    """The paper's Fig. 2 protocol, then stairs up and down, for each external subject."""
+    import functools
 
-    return run_protocol(run_dir, stage_dir,
-                                           subjects=config.external_subjects,
-                                           seed=config.seed + 1000,
-                                           segment_s=config.sim_segment_s)
+    import jax
+    import numpy as np
+
+    from jexo.data.synthetic.subjects import sample_subjects
+    from jexo.models.artefact import load_artefact
+    from jexo.propagate.controller import step_config
+    from jexo.propagate.step import step
+    from jexo.sim import plots
+    from jexo.sim.scenario import paper_protocol, run_scenario
+    from jexo.sim.x2_model import put_model
+
+    params, meta = load_artefact(run_dir)
+    controller = functools.partial(step, config=step_config(meta, n_samples=config.sim_samples))
+    model = put_model("jax")
+    stages = paper_protocol(config.sim_segment_s)
+    segments, figures = [], []
+    for i, subject in enumerate(sample_subjects(config.external_subjects,
+                                                config.seed + EXTERNAL_SEED_OFFSET)):
+        print(f"[closed_loop] subject {subject.id}: {len(stages)} protocol stages + stairs")
+        result = run_scenario(model, params, controller, stages, subject=subject,
+                              seed=config.seed + i)
+        for seg in (*result["stages"], *result["stairs"]):
+            segments.append({"subject": subject.id, "closed": seg["name"] != "transparent",
+                             **{k: v for k, v in seg.items()
+                                if isinstance(v, (int, float, str, bool))}})
+        if i == 0:
+            trace = result["trace"]
+            marks = [(s["name"], s["start_s"], s["end_s"]) for s in result["stages"]]
+            figures.append(plots.plot_scenario(trace, marks, stage_dir / "fig2_scenario.png"))
+            batched = jax.tree.map(lambda x: np.asarray(x)[None], trace)
+            figures.append(plots.plot_power_cycle(batched, stage_dir / "fig5_power_cycle.png"))
+            figures.append(plots.plot_kinematics_by_setting(
+                result["stairs_traces"], ["stairs up", "stairs down"],
+                stage_dir / "fig4_stairs_kinematics.png", title="closed loop on stairs"))
+    closed = [s for s in segments if s["closed"]]
+    power = {kind: {"mean": float(np.mean([s[f"power_{kind}"] for s in closed])),
+                    "std": float(np.std([s[f"power_{kind}"] for s in closed]))}
+             for kind in ("hip", "knee")}
+    rows = [{"name": f"{s['subject']}: {s['name']}", "power_hip_w": s["power_hip"],
+             "power_knee_w": s["power_knee"], "rom_hip_deg": float(np.degrees(s["rom_hip"])),
+             "rom_knee_deg": float(np.degrees(s["rom_knee"])),
+             "falls": int(bool(s.get("fell", False)))} for s in segments]
+    (stage_dir / "segments.json").write_text(json.dumps(segments, indent=1) + "\n")
+    return {"power_w": power, "segments": rows, "plots": [str(f) for f in figures]}
 
 
 def _dots(label: str):

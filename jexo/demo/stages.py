@@ -59,9 +59,12 @@ def run_stage(out: Path, name: str, params: dict, body: Callable[[Path], dict], 
     seconds = time.perf_counter() - start
     record = {"params": params, "summary": summary, "seconds": round(seconds, 2),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    (partial / "stage.json").write_text(json.dumps(record, indent=2) + "\n")
+    # Paths the stage recorded point into the partial directory; point them at the final one.
+    text = json.dumps(record, indent=2).replace(str(partial), str(final))
+    (partial / "stage.json").write_text(text + "\n")
+    record = json.loads(text)
     if final.exists():
         shutil.rmtree(final)
     partial.rename(final)
     log(f"[{name}] done in {seconds:.1f} s")
-    return final, summary, True
+    return final, record["summary"], True
