@@ -79,12 +79,11 @@ def write_report(out: Path, train: dict, eval_summary: dict, loop_summary: dict)
     if segments:
         lines += ["", "## Closed loop (paper Fig. 2 protocol, MJX)", "",
                   "| segment | hip power [W] | knee power [W] | hip ROM [deg] | knee ROM [deg] "
-                  "| fallbacks | falls |", "|---|---|---|---|---|---|---|"]
+                  "| falls |", "|---|---|---|---|---|---|"]
         for seg in segments:
             lines.append(f"| {seg['name']} | {_fmt(seg['power_hip_w'])} | "
                          f"{_fmt(seg['power_knee_w'])} | {_fmt(seg['rom_hip_deg'])} | "
-                         f"{_fmt(seg['rom_knee_deg'])} | {_fmt(seg.get('fallback_frac'))} | "
-                         f"{_fmt(seg.get('falls'))} |")
+                         f"{_fmt(seg['rom_knee_deg'])} | {_fmt(seg.get('falls'))} |")
     figures = [*eval_summary.get("validation", {}).get("plots", []),
                *loop_summary.get("plots", [])]
     if figures:
