@@ -9,11 +9,10 @@ architecture (``init_controller_params``): speed does not depend on the weight v
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import importlib
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 
 import jax
@@ -74,53 +73,18 @@ def bench_inputs(h: int, seed: int = 0) -> tuple[ControllerParams, jax.Array, ob
     return params, window, neutral_command(), key
 
 
-@contextlib.contextmanager
-def _ensembles(impl: str) -> Iterator[None]:
-    """Trace ``jexo.propagate.step`` with ``impl``'s ensemble functions swapped in.
-
-    Used while :class:`~jexo.propagate.step.StepConfig` has no ``impl`` field of its own;
-    only the tracing happens inside, the jitted function keeps what it traced.
-    """
-    fem_fn, cpm_fn = fused.ensemble_fns(impl)
-    saved = step_module.fem_ensemble_apply, step_module.cpm_ensemble_apply
-    step_module.fem_ensemble_apply, step_module.cpm_ensemble_apply = fem_fn, cpm_fn
-    try:
-        yield
-    finally:
-        step_module.fem_ensemble_apply, step_module.cpm_ensemble_apply = saved
-
-
-def _has_impl_field() -> bool:
-    return "impl" in {f.name for f in dataclasses.fields(step_module.StepConfig)}
-
-
-def traced_with(impl: str, fn: Callable) -> Callable:
-    """``fn`` (any function that calls into ``jexo.propagate.step``) using ``impl``."""
-    if _has_impl_field():
-        return fn
-
-    def wrapped(*args):
-        with _ensembles(impl):
-            return fn(*args)
-
-    return wrapped
-
-
 def step_config(impl: str, n: int, mode: str, h: int,
                 unroll: int = 1) -> step_module.StepConfig:
     """The StepConfig for one benchmark row (``impl`` set where the config has the field)."""
-    config = step_module.StepConfig(mode=mode, n_samples=n,
-                                    fem=FEMConfig(hidden=h, unroll=unroll))
-    if _has_impl_field():
-        config = dataclasses.replace(config, impl=impl)
-    return config
+    return step_module.StepConfig(mode=mode, n_samples=n, impl=impl,
+                                  fem=FEMConfig(hidden=h, unroll=unroll))
 
 
 def controller_step(impl: str, n: int, mode: str = "mc", h: int = 32,
                     unroll: int = 1) -> Callable:
     """``step(params, window, command, key)`` jitted with the ensemble implementation impl."""
     config = step_config(impl, n, mode, h, unroll)
-    return jax.jit(traced_with(impl, partial(step_module.step, config=config)))
+    return jax.jit(partial(step_module.step, config=config))
 
 
 def _row(impl: str, what: str, mode: str, h: int, n: int, rounds, first: float,
@@ -158,10 +122,10 @@ def measure_stages(impl: str, h: int, n: int, timing: Timing, unroll: int = 1) -
         return mean, impedance_gains(std[:4], std[4:], params.sigma_max, params.k_s, params.d_s)
 
     stages = [
-        ("fem", traced_with(impl, partial(step_module.feature_gaussian, config=config)),
+        ("fem", partial(step_module.feature_gaussian, config=config),
          (params, window), cost.fem_flops),
         ("sampling", partial(sample_features, n_samples=n), (mu, sigma, key), None),
-        ("cpm", traced_with(impl, partial(step_module.cpm_ensemble_physical, config=config)),
+        ("cpm", partial(step_module.cpm_ensemble_physical, config=config),
          (params, samples), cost.cpm_flops),
         ("impedance", impedance, (params, outputs), None),
     ]

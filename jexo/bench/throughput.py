@@ -21,7 +21,6 @@ from jexo.bench.latency import (
     step_config,
     step_module,
     time_calls,
-    traced_with,
 )
 from jexo.models import fused
 from jexo.models.cpm import CPMConfig
@@ -34,7 +33,7 @@ def batched_controller_step(impl: str, n: int, h: int = 32, unroll: int = 1) -> 
     """``step`` vmapped over windows (B, 30, 15), commands and keys (B,), jitted."""
     config = step_config(impl, n, "mc", h, unroll)
     fn = jax.vmap(partial(step_module.step, config=config), in_axes=(None, 0, 0, 0))
-    return jax.jit(traced_with(impl, fn))
+    return jax.jit(fn)
 
 
 def batch_inputs(h: int, batch: int):

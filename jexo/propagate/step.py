@@ -22,9 +22,9 @@ import jax
 from jax import Array
 
 from jexo.errors import ConfigError
+from jexo.models import fused
 from jexo.models.artefact import ControllerParams
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig
-from jexo.models.ensemble import cpm_ensemble_apply, fem_ensemble_apply
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig
 from jexo.propagate.command import CommandArrays, apply_command
 from jexo.propagate.gaussian import fit_normal
@@ -56,6 +56,10 @@ class StepConfig:
         unscented: sigma-point parameters (``"sigma"`` mode).
         fem, cpm: head configs; only their speed knobs (e.g. ``fem.unroll``) are read,
             every shape comes from the params.
+        impl: how the ensembles are evaluated (:data:`jexo.models.fused.IMPLS`):
+            ``"reference"`` (plain ``vmap(vmap(head))``), ``"xla"`` (fused GEMMs, any
+            backend), ``"kernel"`` (C++ CPU kernels through the XLA FFI) or ``"auto"``
+            (kernel on CPU when it builds, else xla). All agree to float32 tolerance.
     """
 
     mode: str = "mc"
@@ -63,8 +67,11 @@ class StepConfig:
     unscented: UnscentedConfig = field(default_factory=UnscentedConfig)
     fem: FEMConfig = DEFAULT_FEM_CONFIG
     cpm: CPMConfig = DEFAULT_CPM_CONFIG
+    impl: str = "auto"
 
     def __post_init__(self):
+        if self.impl not in fused.IMPLS:
+            raise ConfigError(f"ensemble impl must be one of {fused.IMPLS}, got {self.impl!r}")
         if self.mode not in MODES:
             raise ConfigError(f"step mode must be one of {MODES}, got {self.mode!r}")
         if int(self.n_samples) < 2:
@@ -77,16 +84,16 @@ DEFAULT_STEP_CONFIG = StepConfig()
 def feature_gaussian(params: ControllerParams, window: Array,
                      config: StepConfig = DEFAULT_STEP_CONFIG) -> tuple[Array, Array]:
     """The FEM ensemble's feature Gaussian (mu_f, sigma_f) (12,) for a physical window."""
-    normalised = fem_ensemble_apply(params.fem, params.channel_norm.normalize(window),
-                                    config.fem)
+    fem_apply, _ = fused.ensemble_fns(config.impl)
+    normalised = fem_apply(params.fem, params.channel_norm.normalize(window), config.fem)
     return fit_normal(params.feature_scale.denormalize(normalised), axis=0)
 
 
 def cpm_ensemble_physical(params: ControllerParams, features: Array,
                           config: StepConfig = DEFAULT_STEP_CONFIG) -> Array:
     """All CPM nets on physical features (N, 12) -> physical outputs (M, 8, N)."""
-    normalised = cpm_ensemble_apply(params.cpm, params.feature_scale.normalize(features),
-                                    config.cpm)
+    _, cpm_apply = fused.ensemble_fns(config.impl)
+    normalised = cpm_apply(params.cpm, params.feature_scale.normalize(features), config.cpm)
     scale = params.output_scale
     return normalised * scale.half_range[:, None] + scale.center[:, None]
 
