@@ -51,6 +51,8 @@ def random_params(seed: int = 0, fem_cfg: FEMConfig = SMALL_FEM, cpm_cfg: CPMCon
         sigma_max=jnp.full(8, 0.5, jnp.float32),
         k_s=jnp.asarray([80.0, 80.0, 60.0, 60.0], jnp.float32),
         d_s=jnp.asarray([8.0, 8.0, 6.0, 6.0], jnp.float32),
+        feature_sigma_scale=jnp.ones(12, jnp.float32),
+        output_sigma_scale=jnp.ones(8, jnp.float32),
     )
 
 

@@ -19,7 +19,7 @@ from jexo.models import (
     save_artefact,
 )
 from jexo.models import artefact as artefact_module
-from jexo.models.artefact import CURRENT_FILE, META_FILE, write_manifest
+from jexo.models.artefact import CURRENT_FILE, FORMAT_VERSION, META_FILE, write_manifest
 from jexo.names import FEATURES
 
 FEM = FEMConfig(hidden=4, dense=8)
@@ -145,7 +145,14 @@ def edit_meta(version_dir: Path, change) -> None:
 
 def bump_format_version(version_dir: Path):
     edit_meta(version_dir, lambda m: m.update(format_version=m["format_version"] + 1))
-    return "format version 2; this jexo reads format version 1"
+    return (f"format version {FORMAT_VERSION + 1}; this jexo reads format version "
+            f"{FORMAT_VERSION}")
+
+
+def downgrade_to_format_1(version_dir: Path):
+    """An artefact from before the sigma scales (format 1) is refused, not half-loaded."""
+    edit_meta(version_dir, lambda m: m.update(format_version=1))
+    return f"format version 1; this jexo reads format version {FORMAT_VERSION}"
 
 
 def change_hidden_size(version_dir: Path):
@@ -180,7 +187,8 @@ def delete_manifest(version_dir: Path):
 
 @pytest.mark.parametrize(
     "corrupt",
-    [truncate, delete, flip_a_byte, bump_format_version, change_hidden_size, change_members,
+    [truncate, delete, flip_a_byte, bump_format_version, downgrade_to_format_1,
+     change_hidden_size, change_members,
      rename_a_feature, delete_meta, garble_meta, delete_manifest],
 )
 def test_each_corruption_is_refused_naming_the_problem(saved, tmp_path, corrupt):

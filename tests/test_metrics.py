@@ -80,3 +80,18 @@ def test_calibrated_gaussian_gives_nominal_coverage():
                                        + np.mean(np.log(sigma)), abs=0.01)
     overconfident = metrics.calibration(mu, sigma / 3, true)
     assert overconfident["coverage_2sigma"] < 0.6 and overconfident["nll"] > cal["nll"]
+
+
+def test_sigma_scale_fit_recovers_the_true_spread_of_overconfident_predictions():
+    from jexo.train.calibration import fit_sigma_scale
+
+    rng = np.random.default_rng(2)
+    n, true_scale = 100_000, np.array([0.5, 1.0, 2.5])  # under-, well-, over-confident
+    mu = rng.normal(size=(n, 3))
+    sigma = rng.uniform(0.2, 3.0, size=mu.shape)
+    true = mu + true_scale * sigma * rng.normal(size=mu.shape)
+    scale = fit_sigma_scale(mu, sigma, true)
+    np.testing.assert_allclose(scale, true_scale, rtol=0.02)
+    # After scaling, the 2-sigma interval holds what a normal's does (plain count).
+    inside = np.abs(true - mu) <= 2.0 * scale * sigma
+    np.testing.assert_allclose(inside.mean(axis=0), 0.9545, atol=0.002)

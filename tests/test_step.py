@@ -59,6 +59,15 @@ def test_feature_gaussian_matches_numpy():
     np.testing.assert_allclose(ref.sigma_f, sigma, atol=2e-5)
 
 
+def test_feature_sigma_scale_widens_only_the_feature_std():
+    scale = np.linspace(0.5, 3.0, 12).astype(np.float32)
+    scaled = Controller.from_params(PARAMS._replace(feature_sigma_scale=scale), n_samples=64)
+    ref = scaled.step(WINDOW, None, jax.random.key(0))
+    mu, sigma = np_gaussian(PARAMS, WINDOW)
+    np.testing.assert_allclose(ref.mu_f, mu, atol=2e-5)
+    np.testing.assert_allclose(ref.sigma_f, scale * sigma, atol=5e-5)
+
+
 def test_monte_carlo_step_matches_numpy_within_mc_error():
     ref = MC.step(WINDOW, None, jax.random.key(1))
     y = np_reference()  # numpy's own Monte-Carlo, 5x larger, from numpy's generator

@@ -269,6 +269,16 @@ def test_tiny_train_save_evaluate_end_to_end(tmp_path):
     assert report["cpm"]["augmented_samples"] > 0
     sigma_max = np.asarray(params.sigma_max)
     assert sigma_max.shape == (8,) and np.all(sigma_max > 0)
+    # The calibrated FEM Gaussian holds ~95 % of the validation features in 2 sigma.
+    from jexo.propagate.step import StepConfig
+    from jexo.train.evaluate import predict_feature_gaussian
+    assert np.all(np.asarray(params.feature_sigma_scale) > 0)
+    assert np.all(np.asarray(params.output_sigma_scale) > 0)
+    val_rows = data.subject_rows(val)
+    gauss = predict_feature_gaussian(params, data.windows[val_rows],
+                                     StepConfig(fem=config.fem, cpm=config.cpm))
+    inside = np.abs(data.features[val_rows] - gauss["mu_f"]) <= 2 * gauss["sigma_f"]
+    assert abs(inside.mean() - 0.954) < 0.03
 
     run_dir = tmp_path / "run"
     save_artefact(run_dir, params, meta)

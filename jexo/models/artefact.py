@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jexo.errors import CheckpointError
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig, CPMParams
@@ -45,7 +46,8 @@ from jexo.models.normalization import (
 from jexo.names import CHANNELS, FEATURES, OUTPUTS
 from jexo.x2_constants import D_S, K_S, SHANK_LENGTH_M, THIGH_LENGTH_M
 
-FORMAT_VERSION = 1
+# 2: ControllerParams gained feature_sigma_scale and output_sigma_scale (calibration).
+FORMAT_VERSION = 2
 ARTEFACT_DIR = "controller"
 CURRENT_FILE = "CURRENT"
 META_FILE = "meta.json"
@@ -53,8 +55,20 @@ MANIFEST_FILE = "MANIFEST.json"
 PARAMS_DIR = "params"
 
 
+def _unit_scale(n: int) -> np.ndarray:
+    """A read-only float32 vector of ones (an uncalibrated sigma scale; safe to share)."""
+    ones = np.ones(n, np.float32)
+    ones.flags.writeable = False
+    return ones
+
+
 class ControllerParams(NamedTuple):
-    """All arrays of a controller (a pytree; every leaf a float32 ``jax.Array``)."""
+    """All arrays of a controller (a pytree; every leaf a float32 array).
+
+    The two sigma scales are beyond the paper: a per-feature / per-output factor fitted on
+    the validation users so that the ensemble's Gaussians are calibrated
+    (:mod:`jexo.train.calibration`); ones (the default) means the raw ensemble spread.
+    """
 
     fem: FEMParams  # FEM ensemble, leaves (members, 12, ...)
     cpm: CPMParams  # CPM ensemble, leaves (members, 8, ...)
@@ -64,6 +78,11 @@ class ControllerParams(NamedTuple):
     sigma_max: jax.Array  # (8,) largest validation std per output, physical units
     k_s: jax.Array  # (4,) stiffness scale per joint, Nm/rad (paper Sec. II-D)
     d_s: jax.Array  # (4,) damping scale per joint, Nm s/rad (paper Sec. II-D)
+    # (12,) factor on the FEM ensemble's feature std (applied in the controller step)
+    feature_sigma_scale: jax.Array = _unit_scale(len(FEATURES))
+    # (8,) factor on the full chain's output std, for reported uncertainty only: K and D use
+    # std / sigma_max, and sigma_max is the unscaled std's maximum, so they do not change.
+    output_sigma_scale: jax.Array = _unit_scale(len(OUTPUTS))
 
 
 def _now() -> str:
@@ -136,6 +155,8 @@ def init_controller_params(
         sigma_max=jnp.ones((len(OUTPUTS),)),
         k_s=jnp.asarray(K_S, jnp.float32),
         d_s=jnp.asarray(D_S, jnp.float32),
+        feature_sigma_scale=jnp.ones((len(FEATURES),)),
+        output_sigma_scale=jnp.ones((len(OUTPUTS),)),
     )
 
 

@@ -83,10 +83,15 @@ DEFAULT_STEP_CONFIG = StepConfig()
 
 def feature_gaussian(params: ControllerParams, window: Array,
                      config: StepConfig = DEFAULT_STEP_CONFIG) -> tuple[Array, Array]:
-    """The FEM ensemble's feature Gaussian (mu_f, sigma_f) (12,) for a physical window."""
+    """The FEM ensemble's feature Gaussian (mu_f, sigma_f) (12,) for a physical window.
+
+    sigma_f is the members' spread times the artefact's calibrated ``feature_sigma_scale``
+    (beyond the paper: six members alone under-state the error; ones leave it as is).
+    """
     fem_apply, _ = fused.ensemble_fns(config.impl)
     normalised = fem_apply(params.fem, params.channel_norm.normalize(window), config.fem)
-    return fit_normal(params.feature_scale.denormalize(normalised), axis=0)
+    mu_f, sigma_f = fit_normal(params.feature_scale.denormalize(normalised), axis=0)
+    return mu_f, sigma_f * params.feature_sigma_scale
 
 
 def cpm_ensemble_physical(params: ControllerParams, features: Array,

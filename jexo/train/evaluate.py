@@ -17,7 +17,9 @@ Keys of the dict :func:`evaluate` returns (dotted = nested; units in brackets):
   N(mu_f, sigma_f^2) against the true features, averaged over the 12 features (NLL in
   normalised units); ``calibration.fem.per_feature.coverage_2sigma.<feature>``.
 - ``calibration.cpm.{coverage_1sigma, coverage_2sigma, nll}``: the full chain's output
-  Gaussian (the std that sets K and D) against the true kinematics, over the 8 outputs.
+  Gaussian (the std that sets K and D, times the artefact's calibrated
+  ``output_sigma_scale``) against the true kinematics, over the 8 outputs.
+  The FEM sigma already includes ``feature_sigma_scale`` (applied in the controller step).
 - ``paper.*``: the paper's figures (Sec. III) in the same units, for comparison.
 - ``data.{windows, windows_evaluated, subjects}``, ``settings.{n_samples, seed}``.
 """
@@ -75,6 +77,27 @@ def _one_window(params: ControllerParams, window, true_features, key, step_cfg: 
 def _predict_chunk(params, windows, features, keys, step_cfg: StepConfig):
     one = partial(_one_window, step_cfg=step_cfg)
     return jax.vmap(one, in_axes=(None, 0, 0, 0))(params, windows, features, keys)
+
+
+@partial(jax.jit, static_argnames="step_cfg")
+def _feature_chunk(params, windows, step_cfg: StepConfig):
+    gaussian = jax.vmap(partial(feature_gaussian, config=step_cfg), in_axes=(None, 0))
+    mu_f, sigma_f = gaussian(params, windows)
+    return {"mu_f": mu_f, "sigma_f": sigma_f}
+
+
+def _pad(a: np.ndarray, pad: int) -> np.ndarray:
+    return np.concatenate([a, np.repeat(a[:1], pad, axis=0)])
+
+
+def predict_feature_gaussian(params: ControllerParams, windows: np.ndarray,
+                             step_cfg: StepConfig) -> dict[str, np.ndarray]:
+    """The FEM Gaussian alone per window: ``mu_f, sigma_f (n, 12)`` (physical units)."""
+    n = len(windows)
+    windows = _pad(windows, (-n) % CHUNK)
+    outs = [_feature_chunk(params, windows[i:i + CHUNK], step_cfg=step_cfg)
+            for i in range(0, len(windows), CHUNK)]
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
 
 
 def predict(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
@@ -150,6 +173,7 @@ def summarize(pred: dict[str, np.ndarray], data: Dataset,
 
     f_half = np.asarray(params.feature_scale.half_range, np.float64)
     o_half = np.asarray(params.output_scale.half_range, np.float64)
+    o_scale = np.asarray(params.output_sigma_scale, np.float64)  # calibrated (fit.calibrate)
     fem_cal = metrics.calibration(pred["mu_f"] / f_half, pred["sigma_f"] / f_half, true_f / f_half)
     fem_cov2 = metrics.coverage(pred["mu_f"], pred["sigma_f"], true_f, 2.0)
     fem_cal["per_feature"] = {"coverage_2sigma": dict(zip(FEATURES, fem_cov2.tolist(),
@@ -170,7 +194,7 @@ def summarize(pred: dict[str, np.ndarray], data: Dataset,
         "controller_r2": r2(pred["mean"]),
         "calibration": {
             "fem": fem_cal,
-            "cpm": metrics.calibration(pred["mean"] / o_half, pred["std"] / o_half,
+            "cpm": metrics.calibration(pred["mean"] / o_half, pred["std"] * o_scale / o_half,
                                        true_k / o_half),
         },
         "paper": {"fem_mae": {f: PAPER["fem_mae"][f.rsplit("_", 1)[0]] for f in STEP_FEATURES},

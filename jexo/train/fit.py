@@ -8,9 +8,11 @@ Paper Sec. II-C/D, in order:
    stopping per net on the validation users.
 4. CPM ensemble: ground-truth features -> the 8 joint kinematics (noise, dropout, L2 as in
    the paper), trained on the real pairs plus interpolated ones (:mod:`jexo.train.augment`).
-5. sigma_max per output = the largest predictive std the full controller gives over the
-   validation windows (FEM Gaussian -> Monte-Carlo through the CPMs), so that K and D span
-   their range on data like the training data.
+5. Beyond the paper: per-feature and per-output sigma scales fitted on the validation
+   users so the Gaussians are calibrated (:mod:`jexo.train.calibration`).
+6. sigma_max per output = the largest predictive std the full controller gives over the
+   validation windows (calibrated FEM Gaussian -> Monte-Carlo through the CPMs), so that
+   K and D span their range on data like the training data.
 """
 
 from __future__ import annotations
@@ -36,9 +38,10 @@ from jexo.models.normalization import fit_channel_normalizer, fit_range_scaler
 from jexo.names import FEATURES, OUTPUTS
 from jexo.propagate.step import StepConfig
 from jexo.train.augment import interpolate_pairs
+from jexo.train.calibration import fit_sigma_scale
 from jexo.train.config import OptimConfig, TrainConfig
 from jexo.train.ensemble_trainer import make_ensemble_trainer
-from jexo.train.evaluate import predict
+from jexo.train.evaluate import predict, predict_feature_gaussian
 from jexo.train.subsets import member_sample_mask, member_subjects, split_subjects
 from jexo.x2_constants import D_S, K_S
 
@@ -109,15 +112,31 @@ def _subsample(rows: np.ndarray, limit: int | None, key: jax.Array) -> np.ndarra
     return np.sort(np.asarray(jax.random.choice(key, rows, (limit,), replace=False)))
 
 
-def predictive_sigma_max(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
-                         config: TrainConfig, key: jax.Array) -> np.ndarray:
-    """Largest predictive output std (8,) over ``windows``, as the controller computes it.
+def calibrate(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
+              kinematics: np.ndarray, config: TrainConfig, key: jax.Array
+              ) -> tuple[ControllerParams, dict]:
+    """Sigma scales and sigma_max from the validation windows (beyond the paper for scales).
 
-    Each window: FEM Gaussian -> ``config.sigma_max_samples`` Monte-Carlo feature samples
-    through all CPMs -> pooled std per output (the path of ``jexo.propagate.step``).
+    1. ``feature_sigma_scale`` (12,): calibrates the FEM Gaussian on the true features.
+    2. With it in place (it widens the Monte-Carlo input), the full chain's output
+       Gaussian per window: ``sigma_max`` (8,) = its largest std, as the controller step
+       computes it, so K and D span their range; ``output_sigma_scale`` (8,) calibrates it
+       on the true kinematics for reporting (K and D use the unscaled ratio, unchanged).
     """
     step_cfg = StepConfig(n_samples=config.sigma_max_samples, fem=config.fem, cpm=config.cpm)
-    return np.max(predict(params, windows, features, step_cfg, key)["std"], axis=0)
+    k_fem, k_mc = jax.random.split(key)
+    raw = predict_feature_gaussian(params, windows, step_cfg)
+    feature_scale = fit_sigma_scale(raw["mu_f"], raw["sigma_f"], features)
+    params = params._replace(feature_sigma_scale=jnp.asarray(feature_scale))
+    chain = predict(params, windows, features, step_cfg, k_mc)
+    output_scale = fit_sigma_scale(chain["mean"], chain["std"], kinematics)
+    params = params._replace(sigma_max=jnp.asarray(np.max(chain["std"], axis=0), jnp.float32),
+                             output_sigma_scale=jnp.asarray(output_scale))
+    summary = {"feature_sigma_scale": dict(zip(FEATURES, feature_scale.round(4).tolist(),
+                                               strict=True)),
+               "output_sigma_scale": dict(zip(OUTPUTS, output_scale.round(4).tolist(),
+                                              strict=True))}
+    return params, summary
 
 
 def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = True,
@@ -189,9 +208,10 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         fem=fem, cpm=cpm, channel_norm=channel_norm, feature_scale=feature_scale,
         output_scale=output_scale, sigma_max=jnp.ones(len(OUTPUTS), jnp.float32),
         k_s=jnp.asarray(K_S, jnp.float32), d_s=jnp.asarray(D_S, jnp.float32))
-    sigma_max = predictive_sigma_max(params, dataset.windows[val_rows],
-                                     dataset.features[val_rows], config, next(keys))
-    params = params._replace(sigma_max=jnp.asarray(sigma_max, jnp.float32))
+    params, calibration = calibrate(params, dataset.windows[val_rows],
+                                    dataset.features[val_rows], dataset.kinematics[val_rows],
+                                    config, next(keys))
+    sigma_max = np.asarray(params.sigma_max)
 
     split = {
         "train_subjects": [dataset.subjects[i] for i in train_s],
@@ -210,6 +230,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         "fem": fem_summary,
         "cpm": cpm_summary,
         "sigma_max": dict(zip(OUTPUTS, np.asarray(sigma_max).round(6).tolist(), strict=True)),
+        "calibration": calibration,
         "seconds": round(time.perf_counter() - started, 2),
         "log": log,
     }
