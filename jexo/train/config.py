@@ -31,10 +31,15 @@ class OptimConfig:
     patience: int = 10  # early stopping patience [epochs]; the paper does not give it
     min_delta: float = 0.0  # a validation improvement must exceed this
     max_steps_per_epoch: int | None = None  # cap (small presets): an epoch = a random part
+    # Cosine decay of the rate over max_epochs down to this fraction (1: constant, as Keras'
+    # Adam; short CPU schedules converge further with a decay).
+    final_lr_fraction: float = 1.0
 
     def __post_init__(self):
         if self.learning_rate <= 0 or self.batch_size < 1 or self.max_epochs < 1:
             raise ConfigError(f"invalid optimisation config {self}")
+        if not 0.0 < self.final_lr_fraction <= 1.0:
+            raise ConfigError(f"final_lr_fraction must be in (0, 1], got {self.final_lr_fraction}")
         if self.patience < 1:
             raise ConfigError(f"patience must be >= 1 epoch, got {self.patience}")
 
@@ -72,12 +77,15 @@ class TrainConfig:
 _CPU = TrainConfig(
     name="cpu",
     fem=FEMConfig(hidden=8, dense=16),
-    # 72 bi-LSTMs dominate: ~0.6 MFLOP per window and net for a training step at hidden=8.
-    fem_optim=OptimConfig(learning_rate=3e-3, batch_size=128, max_epochs=16, patience=3,
-                          max_steps_per_epoch=15),
+    # 72 bi-LSTMs dominate: ~0.6 MFLOP per window and net for a training step at hidden=8,
+    # ~13 ms CPU per window on this 2-core machine at batch 512 (20 ms at batch 128: larger
+    # batches use the cores better), so ~60 steps of 512 fit the demo's training budget
+    # (~3 min wall for the FEM). A higher rate with a cosine decay makes the most of them.
+    fem_optim=OptimConfig(learning_rate=6e-3, batch_size=512, max_epochs=8, patience=3,
+                          max_steps_per_epoch=7, final_lr_fraction=0.1),
     cpm_optim=OptimConfig(learning_rate=2e-3, max_epochs=60, patience=6,
                           max_steps_per_epoch=60),
-    max_validation_samples=1500,
+    max_validation_samples=1000,
     sigma_max_samples=64,
 )
 

@@ -52,7 +52,7 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
     """Train one stacked ensemble to early stopping; returns (best params, stage summary)."""
     from tqdm.auto import tqdm
 
-    trainer = make_ensemble_trainer(apply_fn, optax.adam(optim.learning_rate),
+    trainer = make_ensemble_trainer(apply_fn, optax.adam(learning_rate(optim, sample_mask)),
                                     patience=optim.patience, min_delta=optim.min_delta,
                                     penalty_fn=penalty_fn)
     state = trainer.init(params)
@@ -99,6 +99,17 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
         "nets": members * heads,
     }
     return state.best_params, summary
+
+
+def learning_rate(optim: OptimConfig, sample_mask: np.ndarray):
+    """The Adam rate: constant, or a cosine decay over all planned steps of the stage."""
+    if optim.final_lr_fraction >= 1.0:
+        return optim.learning_rate
+    steps = -(-int(np.asarray(sample_mask).sum(axis=1).max()) // optim.batch_size)
+    if optim.max_steps_per_epoch is not None:
+        steps = min(steps, optim.max_steps_per_epoch)
+    return optax.cosine_decay_schedule(optim.learning_rate, max(1, steps * optim.max_epochs),
+                                       alpha=optim.final_lr_fraction)
 
 
 def _init(init_fn, key, cfg, members: int, heads: int):

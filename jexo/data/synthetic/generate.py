@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -157,7 +158,8 @@ def generate_cohort(out_dir: str | Path, n_subjects: int = 9, seed: int = 0,
     if workers <= 1:
         results = map(_generate_block, jobs)
     else:
-        pool = ProcessPoolExecutor(max_workers=workers)
+        # spawn, not fork: forking a process that has imported jax can deadlock.
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
         results = pool.map(_generate_block, jobs)
     for written in results:
         paths.extend(written)
