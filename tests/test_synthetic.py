@@ -227,3 +227,25 @@ def test_ramp_trial_has_the_slope():
     for s in (s for s in g["strides"] if s["start_s"] > 2.0):
         assert s["step_height_m"] == pytest.approx(s["step_length_m"] * np.tan(np.radians(8)),
                                                    abs=0.02)
+
+
+def test_cohort_protocol_gives_sane_descent_labels_and_every_condition(tmp_path):
+    """Regression: stairs-down strides once looked mislabelled and ramp_down windowless.
+
+    Through the whole path a user runs (generate_cohort -> CSV -> load_dataset): every trial
+    condition has windows, and on stairs down every window's landing is lower (h < 0 on
+    the flight, never a riser up), ahead (l > 0) and forward-moving (0 < v < 0.7 m/s).
+    """
+    from jexo import names
+    from jexo.data.dataset import load_dataset
+
+    generate_cohort(tmp_path, n_subjects=1, seed=3, minutes=2.0, conditions=("transparent",))
+    data = load_dataset(tmp_path)
+    counts = np.bincount(data.condition, minlength=len(names.TRIAL_CONDITIONS))
+    assert np.all(counts > 50), dict(zip(names.TRIAL_CONDITIONS, counts.tolist(), strict=True))
+    down = data.features[data.condition == names.TRIAL_CONDITIONS.index("stairs_down")]
+    for side in names.SIDES:
+        h, l, v = (down[:, names.FEATURES.index(f"step_{k}_{side}")]
+                   for k in ("height", "length", "velocity"))
+        assert h.max() < 0.03 and h.min() > -0.2 and np.mean(h < -0.1) > 0.4
+        assert l.min() > 0.2 and v.min() > 0.0 and v.max() < 0.7

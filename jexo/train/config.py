@@ -78,13 +78,15 @@ _CPU = TrainConfig(
     name="cpu",
     fem=FEMConfig(hidden=8, dense=16),
     # 72 bi-LSTMs dominate: ~0.6 MFLOP per window and net for a training step at hidden=8,
-    # ~13 ms CPU per window on this 2-core machine at batch 512 (20 ms at batch 128: larger
-    # batches use the cores better), so ~60 steps of 512 fit the demo's training budget
-    # (~3 min wall for the FEM). A higher rate with a cosine decay makes the most of them.
-    fem_optim=OptimConfig(learning_rate=6e-3, batch_size=512, max_epochs=8, patience=3,
-                          max_steps_per_epoch=7, final_lr_fraction=0.1),
-    cpm_optim=OptimConfig(learning_rate=2e-3, max_epochs=60, patience=6,
-                          max_steps_per_epoch=60),
+    # ~11-16 ms CPU per window on 2 cores, dominated by the gates' elementwise work (it
+    # scales with windows x hidden x 72 nets, hardly with the batch), so the demo's budget
+    # (~5 min of training) buys ~20k windows. Under-trained, more updates beat bigger
+    # batches (80 x 256 beat 42 x 512 and 56 x 512 on unseen subjects), with a high rate
+    # and a cosine decay.
+    fem_optim=OptimConfig(learning_rate=5e-3, batch_size=256, max_epochs=8, patience=3,
+                          max_steps_per_epoch=10, final_lr_fraction=0.1),
+    cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=25, patience=4,
+                          max_steps_per_epoch=40, final_lr_fraction=0.1),
     max_validation_samples=1000,
     sigma_max_samples=64,
 )
