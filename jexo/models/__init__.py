@@ -34,7 +34,9 @@ Normalisation (``normalization.py``), NamedTuple pytrees with .normalize / .deno
 
 Artefact (``artefact.py``):
     ControllerParams(fem, cpm, channel_norm, feature_scale, output_scale, sigma_max (8,),
-                     k_s (4,), d_s (4,))
+                     k_s (4,), d_s (4,), feature_sigma_scale (12,), output_sigma_scale (8,))
+    (format version 2: the sigma scales calibrate the predicted Gaussians on the
+    validation users, beyond the paper; see jexo.train.calibration)
     ArtefactMeta(fem, cpm, members, channels, features, outputs, provenance, thigh_length_m,
                  shank_length_m, versions, created, format_version)
     init_controller_params(key, fem_cfg, cpm_cfg, members=6) -> ControllerParams
