@@ -2,9 +2,8 @@
 
 ``random_params`` builds a ControllerParams of the right structure from ``jax.eval_shape``
 (no jitted init to compile) with numpy weights, and non-trivial normalisers so that the
-normalisation inside ``step`` is exercised. The numpy forward passes below are written from
-the parameter layout documented in ``jexo.models`` (gates i, f, g, o; Keras bidirectional
-concat; ReLU dense layers; tanh outputs), independently of the jax code.
+normalisation inside ``step`` is exercised. The float64 numpy forward passes of whole
+controllers build on ``numpy_reference``, independently of the jax code.
 """
 
 from __future__ import annotations
@@ -12,6 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy_reference import fem_ensemble, float64
 
 from jexo.models import CPMConfig, FEMConfig, init_controller_params
 from jexo.models.normalization import ChannelNormalizer, RangeScaler
@@ -60,52 +60,17 @@ def random_window(seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).normal(0.0, 1.0, (30, 15)).astype(np.float32)
 
 
-def _np(tree):
-    return jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), tree)
-
-
-def _sigmoid(x):
-    return 1.0 / (1.0 + np.exp(-x))
-
-
-def _lstm(x, w_in, w_rec, b):
-    """One direction, textbook LSTM: x (T, I) -> (T, H)."""
-    hidden = w_rec.shape[0]
-    h, c, out = np.zeros(hidden), np.zeros(hidden), []
-    for x_t in x:
-        z = x_t @ w_in + h @ w_rec + b
-        i, f = _sigmoid(z[:hidden]), _sigmoid(z[hidden:2 * hidden])
-        g, o = np.tanh(z[2 * hidden:3 * hidden]), _sigmoid(z[3 * hidden:])
-        c = f * c + i * g
-        h = o * np.tanh(c)
-        out.append(h)
-    return np.array(out)
-
-
-def _bilstm(x, p):
-    forward = _lstm(x, p["w_in"][0], p["w_rec"][0], p["b"][0])
-    backward = _lstm(x[::-1], p["w_in"][1], p["w_rec"][1], p["b"][1])[::-1]
-    return np.concatenate([forward, backward], axis=-1)
-
-
 def np_fem_features(params, window) -> np.ndarray:
     """Physical features (M, 12) of every FEM member, float64."""
-    p = _np(params)
+    p = float64(params)
     x = (np.asarray(window, np.float64) - p.channel_norm.mean) / p.channel_norm.std
-    members, heads = p.fem["out"]["b"].shape[:2]
-    out = np.zeros((members, heads))
-    for m in range(members):
-        for f in range(heads):
-            head = jax.tree_util.tree_map(lambda a, m=m, f=f: a[m, f], p.fem)
-            h = _bilstm(_bilstm(x, head["lstm1"]), head["lstm2"]).reshape(-1)
-            h = np.maximum(h @ head["dense"]["w"] + head["dense"]["b"], 0.0)
-            out[m, f] = np.tanh(h @ head["out"]["w"] + head["out"]["b"])[0]
+    out = fem_ensemble(p.fem, x)
     return out * p.feature_scale.half_range + p.feature_scale.center
 
 
 def np_cpm_outputs(params, features) -> np.ndarray:
     """Physical outputs (M, 8, N) of every CPM net for physical features (N, 12), float64."""
-    p = _np(params)
+    p = float64(params)
     x = (np.asarray(features, np.float64) - p.feature_scale.center) / p.feature_scale.half_range
     layers = sorted(k for k in p.cpm if k.startswith("dense_"))
     h = np.broadcast_to(x, (*p.cpm["out"]["b"].shape[:2], *x.shape))  # (M, O, N, 12)

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numpy_reference import bilstm, fem_ensemble
 
 from jexo.models import cpu_kernels, fused
 from jexo.models.cpm import CPMConfig
@@ -48,38 +49,6 @@ def test_vmapped_cpm_kernel_equals_reference():
     np.testing.assert_allclose(got, want, atol=ATOL)
 
 
-def _numpy_bilstm(x, w_in, w_rec, b):
-    """Textbook bidirectional LSTM in float64, one net: x (T, I) -> (T, 2H)."""
-    steps, hidden = x.shape[0], w_rec.shape[1]
-    sig = lambda z: 1.0 / (1.0 + np.exp(-z))  # noqa: E731
-    out = np.zeros((steps, 2 * hidden))
-    for d, order in enumerate([range(steps), reversed(range(steps))]):
-        h, c = np.zeros(hidden), np.zeros(hidden)
-        for t in order:
-            z = x[t] @ w_in[d] + h @ w_rec[d] + b[d]
-            i, f, g, o = np.split(z, 4)
-            c = sig(f) * c + sig(i) * np.tanh(g)
-            h = sig(o) * np.tanh(c)
-            out[t, d * hidden:(d + 1) * hidden] = h
-    return out
-
-
-def _numpy_fem(params, window):
-    """Every head of a stacked FEM ensemble in float64 numpy: (M, F)."""
-    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
-    members, heads = p["out"]["b"].shape[:2]
-    out = np.zeros((members, heads))
-    for m in range(members):
-        for f in range(heads):
-            h = np.asarray(window, np.float64)
-            for layer in ("lstm1", "lstm2"):
-                q = p[layer]
-                h = _numpy_bilstm(h, q["w_in"][m, f], q["w_rec"][m, f], q["b"][m, f])
-            h = np.maximum(h.reshape(-1) @ p["dense"]["w"][m, f] + p["dense"]["b"][m, f], 0.0)
-            out[m, f] = np.tanh(h @ p["out"]["w"][m, f] + p["out"]["b"][m, f])[0]
-    return out
-
-
 @pytest.mark.parametrize("impl", IMPLS)
 def test_fem_matches_reference_vmap_path_jitted_and_not(impl):
     params, cfg = _fem(16)
@@ -101,7 +70,7 @@ def test_fem_equals_float64_numpy(impl, hidden):
     params, cfg = _fem(hidden)
     fem_fn, _ = _fns(impl)
     got = jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg)
-    np.testing.assert_allclose(got, _numpy_fem(params, _window()), atol=ATOL)
+    np.testing.assert_allclose(got, fem_ensemble(params, _window()), atol=ATOL)
 
 
 @pytest.mark.parametrize("impl", IMPLS)
@@ -142,7 +111,7 @@ def test_kernel_bilstm_equals_float64_numpy(hidden, shared_input):
     x = rng.normal(0, 1, (1 if shared_input else heads, steps, inputs)).astype(np.float32)
     got = np.asarray(cpu_kernels.bilstm(jnp.asarray(x), w_in, w_rec, b))
     for g in range(heads):
-        want = _numpy_bilstm(x[0 if shared_input else g].astype(np.float64), w_in[g], w_rec[g],
+        want = bilstm(x[0 if shared_input else g].astype(np.float64), w_in[g], w_rec[g],
                              b[g])
         np.testing.assert_allclose(got[g], want, atol=ATOL)
 

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numpy_reference import cpm_head, fem_head
 
 from jexo.models import (
     CPMConfig,
@@ -33,43 +34,6 @@ SMALL_CPM = CPMConfig(widths=(16, 16, 16, 8))
 MEMBERS = 6  # the real ensemble sizes: 6 x 12 FEM nets, 6 x 8 CPM nets
 
 
-# --- float64 numpy references ----------------------------------------------------------
-def sigmoid(z):
-    return 1 / (1 + np.exp(-z))
-
-
-def numpy_lstm(x, w_in, w_rec, b):
-    hidden = w_rec.shape[0]
-    c, h, out = np.zeros(hidden), np.zeros(hidden), []
-    for x_t in x:
-        z = x_t @ w_in + h @ w_rec + b
-        i, f, g, o = (z[k * hidden : (k + 1) * hidden] for k in range(4))
-        c = sigmoid(f) * c + sigmoid(i) * np.tanh(g)
-        h = sigmoid(o) * np.tanh(c)
-        out.append(h)
-    return np.stack(out)
-
-
-def numpy_fem(params, window):
-    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
-    h = np.asarray(window, np.float64)
-    for layer in ("lstm1", "lstm2"):
-        w = p[layer]
-        fwd = numpy_lstm(h, w["w_in"][0], w["w_rec"][0], w["b"][0])
-        bwd = numpy_lstm(h[::-1], w["w_in"][1], w["w_rec"][1], w["b"][1])[::-1]
-        h = np.concatenate([fwd, bwd], axis=1)
-    h = np.maximum(h.reshape(-1) @ p["dense"]["w"] + p["dense"]["b"], 0)
-    return np.tanh(h @ p["out"]["w"] + p["out"]["b"])[0]
-
-
-def numpy_cpm(params, features):
-    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
-    h = np.asarray(features, np.float64)
-    for k in range(len(p) - 1):
-        h = np.maximum(h @ p[f"dense_{k}"]["w"] + p[f"dense_{k}"]["b"], 0)
-    return np.tanh(h @ p["out"]["w"] + p["out"]["b"])[..., 0]
-
-
 def as_numpy(params):
     """Host copies, so the reference loop slices without dispatching a jax op per net."""
     return jax.tree_util.tree_map(np.asarray, params)
@@ -85,14 +49,14 @@ def test_fem_head_matches_float64_numpy():
     window = random_window()
     got = float(jax.jit(fem_apply, static_argnums=2)(params, window, SMALL_FEM))
     assert -1 < got < 1
-    np.testing.assert_allclose(got, numpy_fem(params, window), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got, fem_head(params, window), rtol=1e-5, atol=1e-6)
 
 
 def test_cpm_head_matches_float64_numpy():
     params = cpm_init(jax.random.PRNGKey(2), SMALL_CPM)
     x = jax.random.normal(jax.random.PRNGKey(3), (len(FEATURES),))
     got = float(cpm_apply(params, x, SMALL_CPM))
-    np.testing.assert_allclose(got, numpy_cpm(params, x), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got, cpm_head(params, x), rtol=1e-5, atol=1e-6)
 
 
 def test_training_mode_adds_noise_and_dropout_only_when_asked():
