@@ -61,6 +61,21 @@ FEATURES = tuple(f"{k}_{s}" for s in SIDES for k in FEATURE_KINDS)
 FEATURE_UNITS = {"phase_cos": "1", "phase_sin": "1", "step_height": "m", "step_length": "m",
                  "step_clearance": "m", "step_velocity": "m/s"}
 
+# --- The therapist's command: the physical range of each override ------------------------
+# One definition for the page's sliders, the server's refusal of out-of-range values, the
+# generated cohort's coverage (its protocol spans these ranges) and the evaluation's sweeps.
+# SI units (m, m/s); the page shows them in cm and cm/s. Stairs of 15-20 cm bound the step
+# height; the lengths, lifts and step velocities span slow rehabilitation walking (0.1 m/s,
+# short shuffling steps) to brisk adult walking (step velocity v = l / stride time ~ half the
+# walking speed in steady gait).
+COMMAND_RANGES = {
+    "step_height": (-0.20, 0.20),
+    "step_length": (0.10, 0.70),
+    "step_clearance": (0.02, 0.25),
+    "step_velocity": (0.05, 0.80),
+}
+PHASE_ADVANCE_RANGE = (-25.0, 25.0)  # % of the gait cycle
+
 # --- CPM output: 8 joint kinematics (angle and velocity per joint) ------------------------
 OUTPUTS = (*JOINTS, *JOINT_VELOCITIES)
 
