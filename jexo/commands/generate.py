@@ -16,6 +16,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--minutes", type=float, default=3.0, metavar="M",
                         help="minutes of walking per subject, shared by the conditions "
                              "(default 3)")
+    parser.add_argument("--instructed-minutes", type=float, default=None, metavar="M",
+                        help="minutes of instructed walking per subject on top (longer/shorter "
+                             "steps, higher/lower lift, quicker/slower, as a therapist "
+                             "instructs; default two thirds of --minutes, 0 for none)")
     parser.add_argument("--conditions", nargs="+", default=list(CONTROLLER_CONDITIONS),
                         choices=CONTROLLER_CONDITIONS, help="controller conditions")
     parser.add_argument("--workers", type=int, default=2,
@@ -37,6 +41,9 @@ def run(args) -> int:
         raise ConfigError(f"--subjects must be at least 1, got {args.subjects}")
     if not args.minutes > 0:
         raise ConfigError(f"--minutes must be positive, got {args.minutes}")
+    if args.instructed_minutes is not None and not args.instructed_minutes >= 0:
+        raise ConfigError(f"--instructed-minutes must be 0 or more, got "
+                          f"{args.instructed_minutes}")
     out = Path(args.out)
     if out.exists() and any(out.rglob("*.csv")) and not args.force:
         raise ConfigError(f"{out} already holds logs; choose another --out or pass --force")
@@ -45,7 +52,8 @@ def run(args) -> int:
     with tqdm(total=blocks, unit="subject-condition", desc="generating") as bar:
         paths = generate_cohort(out, args.subjects, args.seed, args.minutes,
                                 tuple(args.conditions), workers=args.workers,
-                                progress=lambda written: bar.update(1))
+                                progress=lambda written: bar.update(1),
+                                instructed_minutes=args.instructed_minutes)
     seconds = time.perf_counter() - start
     size = sum(p.stat().st_size for p in paths) / 1e6
     print(f"wrote {len(paths)} trials ({size:.1f} MB) for {args.subjects} subjects to {out} "

@@ -23,7 +23,6 @@ from jexo.data.synthetic.subjects import Subject
 
 REACH = 0.99995  # fraction of the straight leg the hip may use
 IK_SMOOTHING_M = 0.0007  # width of the soft saturation of the leg length in IK
-SWING_ALLOWANCE_M = 0.15  # how far a swinging leg's reach limit opens mid-swing
 RELEASE = 0.92  # stance fraction from which a leg's reach limit starts to open
 TRUNK_SWAY_RAD = np.radians(1.2)  # trunk pitch oscillation, twice per stride
 
@@ -175,7 +174,7 @@ def pelvis_z(plan: Plan, subject: Subject, xp, ankles, states) -> np.ndarray:
         # is low enough when the foot lands.
         free_from = RELEASE * plan.stance[st["step"]]
         free = np.clip((st["phase"] - free_from) / (1.0 - free_from), 0.0, 1.0)
-        allowance = SWING_ALLOWANCE_M * np.sin(np.pi * free) ** 2
+        allowance = plan.swing_allowance[st["step"]] * np.sin(np.pi * free) ** 2
         caps.append(az + np.sqrt(np.maximum(reach * reach - dx * dx, 1e-4)) + allowance)
     w = np.stack(weights)
     z = (np.stack(heights) * w).sum(0) / w.sum(0)

@@ -6,14 +6,16 @@ scaled to ``minutes`` of walking per subject: treadmill walking at the exoskelet
 (0.14, 0.19 m/s), level walking at self-selected speeds up to 1.3 m/s, ramps up and down
 (5, 8, 10 deg), stairs up and down (risers 15-18 cm, 28 cm treads) with level approach
 and landing, and mixed trials with transitions (level -> stairs -> landing -> stairs ->
-level, level -> ramp -> level). Everything derives from ``seed``: the same seed gives
-byte-identical files, another seed another cohort.
+level, level -> ramp -> level). On top of these self-selected trials come instructed ones
+(:mod:`~jexo.data.synthetic.instructed`): longer/shorter steps, higher/lower lift,
+quicker/slower, alone and combined, at 0.1-1.7 m/s, on level belts, ramps and stairs, so
+that the gait features vary on their own. Everything derives from ``seed``: the same seed
+gives byte-identical files, another seed another cohort.
 """
 
 from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -21,6 +23,7 @@ import numpy as np
 
 from jexo import names
 from jexo.data.log import write_trial
+from jexo.data.synthetic.instructed import instructed_protocol
 from jexo.data.synthetic.intent import gait_events, simulate
 from jexo.data.synthetic.sensors import SensorConfig, log_columns, sample_times
 from jexo.data.synthetic.subjects import Subject, sample_subjects
@@ -33,28 +36,16 @@ from jexo.data.synthetic.terrain import (
     ramp,
     stairs,
 )
+from jexo.data.synthetic.trial import TrialSpec
+
+__all__ = ["TrialSpec", "generate_cohort", "generate_trial", "protocol", "write_example"]
 
 TREADMILL_SPEEDS_M_S = (0.14, 0.19)  # the paper's online test (Sec. III)
 OVERGROUND_SPEEDS_M_S = (0.35, 0.6, 0.85, 1.1, 1.3)
 TRIAL_KINDS = ("treadmill", "level", "ramp", "stairs", "mixed")
 TRIAL_SHARE = (0.25, 0.25, 0.2, 0.2, 0.1)  # of each condition's walking time
 MIN_TRIALS = (2, 1, 2, 2, 1)  # both treadmill speeds; ramps and stairs up and down
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """One trial to generate: its name, condition label and segments."""
-
-    name: str
-    trial_condition: str
-    segments: tuple[Segment, ...]
-    speed_m_s: float | None = None
-    incline_deg: float | None = None
-    stair_riser_m: float | None = None
-
-    @property
-    def duration_s(self) -> float:
-        return float(sum(s.duration_s for s in self.segments))
+INSTRUCTED_FRACTION = 2.0 / 3.0  # instructed minutes per self-selected minute (default)
 
 
 def _stairs_trial(rng, riser, approach_speed):
@@ -130,7 +121,8 @@ def generate_trial(subject: Subject, spec: TrialSpec, controller: str,
             "age_years": round(subject.age_years), "sex": subject.sex,
             "device": "synthetic Fourier ExoMotus X2 (jexo.data.synthetic)",
             "speed_m_s": spec.speed_m_s, "incline_deg": spec.incline_deg,
-            "stair_riser_m": spec.stair_riser_m,
+            "stair_riser_m": spec.stair_riser_m, "instructed": spec.instructed,
+            "segments": spec.segment_table(),
             "notes": "synthetic: " + "; ".join(
                 f"{s.duration_s:.1f} s {s.terrain.condition} at {s.speed_m_s:.2f} m/s"
                 for s in spec.segments),
@@ -140,19 +132,29 @@ def generate_trial(subject: Subject, spec: TrialSpec, controller: str,
 
 def generate_cohort(out_dir: str | Path, n_subjects: int = 9, seed: int = 0,
                     minutes: float = 3.0, conditions=names.CONTROLLER_CONDITIONS,
-                    workers: int = 1, progress=None) -> list[Path]:
+                    workers: int = 1, progress=None,
+                    instructed_minutes: float | None = None) -> list[Path]:
     """Write ``n_subjects`` x ``conditions`` x protocol trials under ``out_dir/<subject>/``.
 
-    ``minutes`` of walking per subject, shared between the conditions; ``workers``
-    processes share the work (the files do not depend on it). ``progress`` is called with
-    the list of paths of each finished (subject, condition). Returns the CSV paths, sorted.
+    ``minutes`` of self-selected walking per subject and ``instructed_minutes`` of
+    instructed walking (:mod:`~jexo.data.synthetic.instructed`; default
+    :data:`INSTRUCTED_FRACTION` x ``minutes``, 0 for none), each shared between the
+    conditions; ``workers`` processes share the work (the files do not depend on it).
+    ``progress`` is called with the list of paths of each finished (subject, condition).
+    Returns the CSV paths, sorted.
     """
     for controller in conditions:
         if controller not in names.CONTROLLER_CONDITIONS:
             raise ValueError(f"unknown controller condition {controller!r}; known: "
                              f"{', '.join(names.CONTROLLER_CONDITIONS)}")
+    if instructed_minutes is None:
+        instructed_minutes = INSTRUCTED_FRACTION * minutes
+    if instructed_minutes < 0:
+        raise ValueError(f"instructed_minutes must be >= 0, got {instructed_minutes}")
     seconds = 60.0 * minutes / len(conditions)
-    jobs = [(Path(out_dir), subject, (seed, s, names.CONTROLLER_CONDITIONS.index(c)), c, seconds)
+    instructed_s = 60.0 * instructed_minutes / len(conditions)
+    jobs = [(Path(out_dir), subject, (seed, s, names.CONTROLLER_CONDITIONS.index(c)), c, seconds,
+             instructed_s)
             for s, subject in enumerate(sample_subjects(n_subjects, seed)) for c in conditions]
     paths: list[Path] = []
     if workers <= 1:
@@ -172,10 +174,13 @@ def generate_cohort(out_dir: str | Path, n_subjects: int = 9, seed: int = 0,
 
 def _generate_block(job) -> list[Path]:
     """All trials of one subject in one controller condition (one worker task)."""
-    out, subject, rng_key, controller, seconds = job
+    out, subject, rng_key, controller, seconds, instructed_s = job
     rng = np.random.default_rng(rng_key)
+    specs = protocol(rng, seconds)
+    # Its own stream: the self-selected trials do not change with the instructed share.
+    specs += instructed_protocol(subject, np.random.default_rng((*rng_key, 1)), instructed_s)
     paths = []
-    for spec in protocol(rng, seconds):
+    for spec in specs:
         cols, meta, _ = generate_trial(subject, spec, controller, rng)
         path = out / subject.id / f"{subject.id}_{controller}_{spec.name}.csv"
         paths.append(write_trial(path, cols, meta))

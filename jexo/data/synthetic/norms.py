@@ -26,6 +26,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from jexo.data.synthetic.foot import BALL_FRONT_FOOT_LENGTHS
 from jexo.data.synthetic.subjects import REFERENCE_HEIGHT_M, Subject
 from jexo.data.synthetic.terrain import Segment
 
@@ -58,6 +61,7 @@ class StepNorms:
     swing_x_lag_peak: float  # swing fraction at which it lags most
     pelvis_lead: float  # at landing, pelvis x = trailing ankle + pelvis_lead x step length
     speed_modulation: float  # fractional forward speed fluctuation within a step
+    swing_allowance: float = 0.15  # m the hip may rise above the swing leg's reach mid-swing
 
 
 def step_norms(subject: Subject, segment: Segment) -> StepNorms:
@@ -79,13 +83,18 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
     incline = terrain.incline_deg if terrain.kind == "ramp" else 0.0
     up, down = max(incline, 0.0), max(-incline, 0.0)
     clearance = segment.clearance_m or subject.clearance_m * (0.45 + 0.55 * rel)
+    toe_off = math.radians(15.0 + 37.0 * rel ** 0.7 + 0.5 * up)
+    if segment.clearance_m is not None:
+        # A low foot lift is a flat toe-off (shuffling): the heel rise alone lifts the
+        # ankle, so it may use at most 60 % of the instructed clearance.
+        toe_off = min(toe_off, heel_rise_pitch(subject, 0.6 * segment.clearance_m))
     return StepNorms(
         step_length=length * (1.0 - 0.01 * up - 0.008 * down),
         stride_time=stride_time,
         stance=stance,
         clearance=clearance + 0.3 * length * math.tan(math.radians(up)),
         strike_pitch=math.radians(6.0 + 16.0 * rel ** 0.7 - 0.8 * down + 0.5 * up),
-        toe_off_pitch=math.radians(15.0 + 37.0 * rel ** 0.7 + 0.5 * up),
+        toe_off_pitch=toe_off,
         foot_flat=0.12 - 0.03 * rel + 0.004 * down,
         heel_off=(0.8 - 0.02 * up) * stance,
         knee_contact=math.radians(2.0 + 2.0 * rel + 0.8 * up + 0.3 * down),
@@ -99,7 +108,17 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
         swing_x_lag_peak=0.65,
         pelvis_lead=0.48,
         speed_modulation=0.10 * rel,
+        swing_allowance=0.15,
     )
+
+
+def heel_rise_pitch(subject: Subject, lift_m: float) -> float:
+    """The heel-rise pitch [rad] at which rolling over the ball lifts the ankle ``lift_m``."""
+    ball = BALL_FRONT_FOOT_LENGTHS * subject.foot_length_m
+    h = subject.ankle_height_m
+    pitch = np.linspace(0.0, math.radians(60.0), 601)
+    rise = ball * np.sin(pitch) - h * (1.0 - np.cos(pitch))
+    return float(np.interp(lift_m, rise, pitch))
 
 
 def _stairs(subject: Subject, segment: Segment) -> StepNorms:

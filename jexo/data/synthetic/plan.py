@@ -19,7 +19,7 @@ from jexo.data.synthetic.norms import step_norms
 from jexo.data.synthetic.subjects import Subject
 from jexo.data.synthetic.terrain import Segment
 
-LEAD_IN_S = 4.0  # steps planned before t = 0 and after the end, so every sample is mid-gait
+LEAD_IN_S = 4.0  # least time planned before t = 0 and after the end: every sample is mid-gait
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,7 @@ class Plan:
     swing_x_lag_peak: np.ndarray
     pelvis_lead: np.ndarray
     speed_modulation: np.ndarray
+    swing_allowance: np.ndarray
     stride_time: np.ndarray  # strike[i + 2] - strike[i] (the stride that starts at step i)
 
     def __len__(self) -> int:
@@ -63,7 +64,7 @@ class Plan:
 _NORM_FIELDS = ("step_length", "stance", "clearance", "strike_pitch", "toe_off_pitch",
                 "foot_flat", "heel_off", "knee_contact", "knee_loading", "knee_midstance",
                 "knee_pre_swing", "knee_late", "lean", "swing_peak", "swing_x_lag",
-                "swing_x_lag_peak", "pelvis_lead", "speed_modulation")
+                "swing_x_lag_peak", "pelvis_lead", "speed_modulation", "swing_allowance")
 
 
 def segment_starts(segments: list[Segment]) -> np.ndarray:
@@ -76,11 +77,13 @@ def plan_steps(subject: Subject, segments: list[Segment], rng: np.random.Generat
     starts = segment_starts(segments)
     total = starts[-1] + segments[-1].duration_s
     norms = [step_norms(subject, s) for s in segments]
+    # At least one and a half strides either side: slow strides last up to 5 s.
+    lead = max(LEAD_IN_S, 1.5 * max(n.stride_time for n in norms))
     rows, times, seg_index, legs = [], [], [], []
-    t, leg = -LEAD_IN_S, 0
+    t, leg = -lead, 0
     ar_length = ar_time = ar_clear = 0.0
     cv = subject.variability
-    while t < total + LEAD_IN_S:
+    while t < total + lead:
         k = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(segments) - 1))
         n = norms[k]
         # AR(1) stride-to-stride variability (correlation 0.5 from one step to the next).

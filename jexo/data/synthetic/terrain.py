@@ -70,8 +70,10 @@ class Segment:
     """A stretch of one trial: walk ``duration_s`` on ``terrain`` at ``speed_m_s``.
 
     The overrides replace the walker's own choice (the therapist's settings in the paper):
-    landing step length [m], clearance [m, ankle above the stance ankle] and step velocity
-    [m/s, step length / stride duration]. ``speed_m_s`` is the treadmill or walking speed.
+    landing step length [m], clearance [m, ankle above the stance ankle; on stairs the lift
+    above the riser] and step velocity [m/s, step length / stride duration]. ``speed_m_s``
+    is the treadmill or walking speed. ``instruction`` names what the walker was told
+    (:mod:`~jexo.data.synthetic.instructed`); it is recorded, the overrides are what acts.
     """
 
     duration_s: float
@@ -80,6 +82,7 @@ class Segment:
     step_length_m: float | None = None
     clearance_m: float | None = None
     step_velocity_m_s: float | None = None
+    instruction: str | None = None  # what the walker was told (None: self-selected), for logs
 
     def __post_init__(self):
         if not self.duration_s > 0 or not self.speed_m_s > 0:
