@@ -42,9 +42,9 @@ class RecordingSession(Session):
         super().__init__()
         self.published = []
 
-    def publish(self, reference, sample_time_s):
-        self.published.append(reference)
-        super().publish(reference, sample_time_s)
+    def publish(self, published):
+        self.published.append(published)
+        super().publish(published)
 
 
 class RecordingController:
@@ -129,9 +129,12 @@ def test_c_client_round_trip(server, tmp_path, log_samples):
     replies = [_parse_c_line(line) for line in done.stdout.splitlines()]
     assert [r["seq"] for r in replies] == list(range(len(samples)))
     for parsed, sent in zip(replies, server.session.published, strict=True):
-        assert parsed["status"] == sent.status and parsed["step"] == sent.step_index
-        for name in ("theta_d", "dtheta_d", "K", "D", "mu_f", "sigma_f"):
-            assert parsed[name] == list(getattr(sent, name)), name
+        assert parsed["status"] == STATUS_CODES[sent.status]
+        assert parsed["step"] == sent.step_index
+        offsets = {"theta_d": 0, "dtheta_d": 4, "K": 8, "D": 12, "mu_f": 16, "sigma_f": 28}
+        for name, start in offsets.items():
+            size = 12 if name in ("mu_f", "sigma_f") else 4
+            assert parsed[name] == sent.outputs[start:start + size], name
     assert replies[0]["status"] == STATUS_CODES["window_filling"]
     assert replies[349]["status"] == STATUS_CODES["ok"]
     assert replies[350]["status"] == STATUS_CODES["bad_sensor"]
@@ -169,13 +172,15 @@ def test_invalid_datagrams_are_counted_dropped_and_survived(server, log_samples)
         reply = client.exchange(second)  # seq 11: the server is still answering
     assert reply.seq_answered == 11
     body = health(server, lambda b: b["messages_out"] == 2)
-    expected = {reason: len(d) for reason, d in bad.items()} | {"out_of_order": 2}
+    expected = {reason: len(d) for reason, d in bad.items()} | {"out_of_order": 2,
+                                                                 "wrong_peer": 0}
     assert body["drops"] == expected
     assert body["messages_in"] == 2 + sum(expected.values())
     assert body["messages_out"] == 2 and body["samples_handled"] == 2
     assert body["fallbacks"] == {"window_filling": 2}
     assert set(body["step_latency"]) == {"p50_ms", "p90_ms", "p99_ms", "max_ms"}
-    assert body["udp"]["port"] == server.udp_address[1]
+    assert body["whole_run"]["server_path_latency"]["count"] == 2
+    assert "udp" not in body and "command" not in body  # /health reveals nothing that steers
 
 
 def test_nan_sample_gives_the_safe_fallback(server, log_samples):
@@ -249,7 +254,8 @@ def test_serve_command_announces_loopback_and_stops_on_sigterm(tmp_path, log_sam
     run_dir = small_artefact(tmp_path / "run")
     process = subprocess.Popen(
         [sys.executable, "-m", "jexo.cli", "serve", "--model", str(run_dir), "--port", "0",
-         "--ui-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+         "--ui-port", "0", "--sessions", str(tmp_path / "sessions")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         announce = process.stdout.readline()
         assert "loopback only" in announce, (announce, process.stderr.read())
@@ -278,7 +284,7 @@ def post(server, path: str, body) -> tuple[int, dict]:
         return err.code, json.load(err)
 
 
-def test_therapist_change_applies_on_the_next_step_and_is_logged(server, log_samples):
+def test_therapist_change_starts_on_the_next_sample_and_is_logged(server, log_samples):
     index = FEATURES.index("step_clearance_r")
     with Client(server.udp_address, timeout_s=5) as client:
         samples = log_samples(repeat=2)
@@ -287,10 +293,9 @@ def test_therapist_change_applies_on_the_next_step_and_is_logged(server, log_sam
         assert before.status_name == "ok" and before.mu_f[index] != np.float32(0.12)
         assert post(server, "api/override", {"feature": "step_clearance_r", "value": 0.12}) == (
             200, {"command": {"overrides": {"step_clearance_r": 0.12}, "phase_advance": 0.0}})
-        after = client.exchange(next(samples))  # the very next sample
-        assert after.mu_f[index] == np.float32(0.12)
+        after = client.exchange(next(samples))  # the very next sample moves toward it
+        assert abs(after.mu_f[index] - 0.12) < abs(before.mu_f[index] - 0.12)
         assert post(server, "api/reset", {})[0] == 200
-        assert client.exchange(next(samples)).mu_f[index] != np.float32(0.12)
     changes = server.session.changes
     assert [c["action"] for c in changes] == ["override", "reset"]
     assert all(abs(c["time_unix_s"] - time.time()) < 60 and "T" in c["time_utc"]
@@ -300,12 +305,14 @@ def test_therapist_change_applies_on_the_next_step_and_is_logged(server, log_sam
 @pytest.mark.parametrize("path, body, message", [
     ("api/override", {"feature": "step_lenght_l", "value": 0.3}, "feature must be one of"),
     ("api/override", {"feature": "phase_cos_l", "value": 0.3}, "feature must be one of"),
-    ("api/override", {"feature": "step_length_l", "value": 34}, "plausible range"),
-    ("api/override", {"feature": "step_length_l", "value": "0.3"}, "must be a number"),
-    ("api/phase_advance", {"delta": None}, "delta must be a number"),
-    ("api/phase_advance", [], "delta must be a number"),
+    ("api/override", {"feature": "step_length_l", "value": 34}, "outside its range"),
+    ("api/override", {"feature": "step_length_l", "value": 0.75}, "10 to 70 cm"),
+    ("api/override", {"feature": "step_length_l", "value": "0.3"}, "must be a finite number"),
+    ("api/phase_advance", {"delta": None}, "delta must be a finite number"),
+    ("api/phase_advance", {"delta": 30}, "outside its range [-25, 25]"),
+    ("api/phase_advance", [], "delta must be a finite number"),
 ])
 def test_bad_therapist_requests_are_refused_with_a_reason(server, path, body, message):
     status, answer = post(server, path, body)
     assert status == 400 and message in answer["error"]
-    assert server.session.command.overrides == {} and server.session.changes == []
+    assert server.session.command["overrides"] == {} and server.session.changes == []

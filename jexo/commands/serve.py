@@ -6,6 +6,7 @@ HELP = "serve a trained controller over UDP (docs/protocol.md) with the therapis
 
 DEFAULT_UDP_PORT = 9333
 DEFAULT_UI_PORT = 8333
+DEFAULT_SESSIONS_DIR = "sessions"
 
 
 def add_arguments(parser) -> None:
@@ -13,7 +14,7 @@ def add_arguments(parser) -> None:
                         help="a training run directory (or its controller/ artefact)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to bind, UDP and page (default 127.0.0.1: this machine "
-                        "only; 0.0.0.0 listens on every interface, with no authentication)")
+                        "only; another address needs --peer)")
     parser.add_argument("--port", type=int, default=DEFAULT_UDP_PORT,
                         help=f"UDP port for sensor samples (default {DEFAULT_UDP_PORT})")
     parser.add_argument("--ui-port", type=int, default=DEFAULT_UI_PORT,
@@ -30,13 +31,50 @@ def add_arguments(parser) -> None:
                         help="Monte-Carlo samples per step (default: the controller's, 256)")
     parser.add_argument("--seed", type=int, default=0,
                         help="PRNG seed of the Monte-Carlo propagation (default 0)")
+    access = parser.add_argument_group("access")
+    access.add_argument("--token", default=None,
+                        help="the page's token (default: $JEXO_SERVE_TOKEN, else generated "
+                        "and printed with the page URL); prefer --token-file: a command "
+                        "line is visible to other users")
+    access.add_argument("--token-file", default=None, metavar="FILE",
+                        help="read the page's token from FILE")
+    access.add_argument("--peer", default=None, metavar="HOST[:PORT]",
+                        help="accept sensor datagrams only from this address (default: "
+                        "loopback senders only; required when --host is not loopback)")
+    safety = parser.add_argument_group("safe changes")
+    safety.add_argument("--ramp-cm-s", type=float, default=2.0,
+                        help="ramp rate of overrides: cm/s for step height, length and "
+                        "clearance, cm/s per second for step velocity (default 2)")
+    safety.add_argument("--ramp-phase-pct-s", type=float, default=2.0,
+                        help="ramp rate of the phase advance, %% of the cycle per second "
+                        "(default 2)")
+    safety.add_argument("--on-disconnect", choices=("hold", "release"), default="hold",
+                        help="when the last page disconnects: hold the commands (default) or "
+                        "ramp everything back to self-selected")
+    record = parser.add_argument_group("recording")
+    record.add_argument("--sessions", default=DEFAULT_SESSIONS_DIR, metavar="DIR",
+                        help="record each session into a new directory under DIR (default "
+                        f"./{DEFAULT_SESSIONS_DIR}); list and replay with jexo replay")
+    record.add_argument("--no-record", action="store_true", help="do not record the session")
+    record.add_argument("--label", default=None, help="appended to the session's directory")
+    record.add_argument("--subject", default="unknown",
+                        help="subject id written into the recorded logs' sidecars")
+    record.add_argument("--trial-condition", default="mixed",
+                        help="trial condition of the recorded logs (default mixed)")
+    record.add_argument("--operator", default=None, help="written into the sidecars")
+    record.add_argument("--site", default=None, help="written into the sidecars")
 
 
 def run(args) -> int:
     import logging
+    from pathlib import Path
 
     from jexo.errors import ConfigError
+    from jexo.serve.auth import resolve_token
+    from jexo.serve.ramp import RAMP_RATES, CommandRamp
+    from jexo.serve.record import SessionRecorder
     from jexo.serve.server import JexoServer, load_realtime
+    from jexo.serve.session import Session
 
     handler = logging.StreamHandler()  # jexo's own log (therapist changes) at INFO
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
@@ -45,16 +83,43 @@ def run(args) -> int:
     logging.getLogger("jexo").propagate = False  # libraries may configure the root logger
     if args.step_every < 1:
         raise ConfigError(f"--step-every must be >= 1, got {args.step_every}")
+    for name in ("ramp_cm_s", "ramp_phase_pct_s"):
+        if not getattr(args, name) > 0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be positive")
+    token, token_source = resolve_token(args.token, args.token_file)
+    ramp = CommandRamp({kind: args.ramp_cm_s / 100.0 for kind in RAMP_RATES},
+                       args.ramp_phase_pct_s)
     options = {"mode": args.mode} | ({} if args.n_samples is None
                                      else {"n_samples": args.n_samples})
     deadline_s = None if args.deadline_ms is None else args.deadline_ms / 1e3
     # Loads the artefact and compiles the step now, not on the exoskeleton's first samples.
     controller = load_realtime(args.model, seed=args.seed, step_every=args.step_every,
                                deadline_s=deadline_s, **options)
+    recorder = None
+    if not args.no_record:
+        info = {"model": str(Path(args.model).resolve()), "step_every": args.step_every,
+                "deadline_s": controller.deadline_s, "seed": args.seed, "mode": args.mode,
+                "n_samples": controller.controller.config.n_samples,
+                "ramp": {"rates_si_per_s": ramp.rate_by_kind,
+                         "phase_advance_pct_per_s": ramp.phase_rate},
+                "on_disconnect": args.on_disconnect, "peer": args.peer,
+                "host": args.host, "port": args.port}
+        sidecar = {"subject_id": args.subject, "trial_condition": args.trial_condition,
+                   "operator": args.operator, "site": args.site}
+        recorder = SessionRecorder(args.sessions, info, sidecar, label=args.label)
     try:
-        server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port)
+        server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port,
+                            session=Session(on_disconnect=args.on_disconnect), token=token,
+                            peer=args.peer, ramp=ramp, recorder=recorder)
     except OSError as err:
+        if recorder is not None:
+            recorder.close()
         raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
                           f"{err.strerror}") from None
+    except ConfigError:
+        if recorder is not None:
+            recorder.close()
+        raise
     print(server.announce(), flush=True)
+    print(f"page token: {token_source}", flush=True)
     return server.run()

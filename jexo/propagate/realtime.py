@@ -39,9 +39,18 @@ from jax import Array
 
 from jexo import names
 from jexo.data.channels import compute_channels
-from jexo.propagate.command import Command, CommandArrays, as_command_arrays
+from jexo.propagate.command import Command, CommandArrays, apply_command, as_command_arrays
 from jexo.propagate.controller import Controller
-from jexo.propagate.step import DEFAULT_STEP_CONFIG, Reference, StepConfig, step
+from jexo.propagate.impedance import impedance_gains
+from jexo.propagate.montecarlo import propagate_monte_carlo
+from jexo.propagate.step import (
+    DEFAULT_STEP_CONFIG,
+    Reference,
+    StepConfig,
+    cpm_ensemble_physical,
+    feature_gaussian,
+)
+from jexo.propagate.unscented import propagate_unscented
 from jexo.x2_constants import HIP_LIMIT_DEG, KNEE_LIMIT_DEG, SHANK_LENGTH_M, THIGH_LENGTH_M
 
 # One raw sample: the log columns the 15 channels need, in this order (jexo convention).
@@ -131,6 +140,9 @@ class RealtimeState(NamedTuple):
     status: Array  # () int32 code into STATUS_NAMES of the last tick
     held: Array  # () int32: a fallback held until the next good step (LATE, BAD_OUTPUT) or OK
     counters: Counters
+    # (12,) the FEM's own feature means of the latest step, before the therapist's command
+    # (what "back to self-selected" ramps toward while a feature is overridden).
+    self_selected: Array
 
 
 def init_state(config: RealtimeConfig = DEFAULT_REALTIME_CONFIG) -> RealtimeState:
@@ -143,7 +155,7 @@ def init_state(config: RealtimeConfig = DEFAULT_REALTIME_CONFIG) -> RealtimeStat
         last_raw=jnp.zeros(n_raw, jnp.float32), started=jnp.zeros((), bool), to_grid=f0,
         pending=f0, since_step=i0, reference=reference,
         status=jnp.asarray(WINDOW_FILLING, jnp.int32), held=jnp.asarray(OK, jnp.int32),
-        counters=Counters(i0, i0, i0, i0, i0))
+        counters=Counters(i0, i0, i0, i0, i0), self_selected=jnp.zeros(12, jnp.float32))
 
 
 def ordered_window(state: RealtimeState) -> Array:
@@ -211,12 +223,14 @@ def serve_step(state: RealtimeState, sample: Sample, command: CommandArrays, key
         since_step=state.since_step + 1)
 
     run = good & (state.filled == length) & (state.since_step >= config.step_every)
-    fresh = jax.lax.cond(run, lambda: step_fn(ordered_window(state), command, key),
-                         lambda: state.reference)
+    fresh, fresh_self = jax.lax.cond(
+        run, lambda: _with_self_selected(step_fn(ordered_window(state), command, key)),
+        lambda: (state.reference, state.self_selected))
     # A step that returns NaN/inf is not kept: fall back until the next good step.
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in fresh]))
     reference = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), fresh,
                                        state.reference)
+    self_selected = jnp.where(finite, fresh_self.astype(jnp.float32), state.self_selected)
     steps = state.counters.steps + run.astype(jnp.int32)
     # A good step clears a held fallback; the wrapper sets LATE if that step was late.
     held = jnp.where(run, jnp.where(finite, OK, BAD_OUTPUT), state.held)
@@ -229,19 +243,48 @@ def serve_step(state: RealtimeState, sample: Sample, command: CommandArrays, key
                         grid_points=c.grid_points + n_emit, steps=steps,
                         fallbacks=c.fallbacks + (status != OK).astype(jnp.int32))
     state = state._replace(reference=reference, status=status, held=held, counters=counters,
-                           since_step=jnp.where(run, 0, state.since_step))
+                           since_step=jnp.where(run, 0, state.since_step),
+                           self_selected=self_selected)
     output = jax.tree_util.tree_map(lambda a, b: jnp.where(status == OK, a, b), reference,
                                     transparent(reference))
     return state, output
 
 
+def _with_self_selected(output) -> tuple[Reference, Array]:
+    """A step_fn's output as (Reference, self-selected means); a step_fn that returns a bare
+    Reference reports its mu_f (after the command) as the self-selected means."""
+    if isinstance(output, Reference):
+        return output, output.mu_f
+    return output
+
+
+def step_with_self_selected(params, window: Array, command: CommandArrays, key: Array, *,
+                            config: StepConfig = DEFAULT_STEP_CONFIG
+                            ) -> tuple[Reference, Array]:
+    """:func:`jexo.propagate.step.step` (same arithmetic, same result), and the FEM
+    ensemble's feature means before the command (12,): a server ramping an override back to
+    the self-selected gait needs them while the override hides them."""
+    raw_mu, raw_sigma = feature_gaussian(params, window, config)
+    mu_f, sigma_f = apply_command(raw_mu, raw_sigma, command)
+    ensemble = partial(cpm_ensemble_physical, params, config=config)
+    if config.mode == "mc":
+        mean, std = propagate_monte_carlo(ensemble, mu_f, sigma_f, key, config.n_samples)
+    else:
+        mean, std = propagate_unscented(ensemble, mu_f, sigma_f, config.unscented)
+    joints = params.k_s.shape[-1]
+    k, d = impedance_gains(std[:joints], std[joints:], params.sigma_max, params.k_s,
+                           params.d_s)
+    return Reference(mu_f, sigma_f, mean[:joints], mean[joints:], k, d), raw_mu
+
+
 def make_serve_step(step_config: StepConfig = DEFAULT_STEP_CONFIG,
                     config: RealtimeConfig = DEFAULT_REALTIME_CONFIG):
     """``serve_step`` jitted with the params as an argument (not baked in as constants):
-    ``(params, state, sample, command, key) -> (state, reference)``."""
+    ``(params, state, sample, command, key) -> (state, reference)``; the step also reports
+    the self-selected feature means (``state.self_selected``)."""
 
     def serve(params, state, sample, command, key):
-        step_fn = partial(step, params, config=step_config)
+        step_fn = partial(step_with_self_selected, params, config=step_config)
         return serve_step(state, sample, command, key, step_fn=step_fn, config=config)
 
     return jax.jit(serve)
@@ -254,6 +297,7 @@ class Tick(NamedTuple):
     status: str  # one of STATUS_NAMES
     stepped: bool  # a controller step ran for this sample
     latency_s: float  # wall time of this push's jitted call
+    self_selected: np.ndarray | None = None  # (12,) FEM means before the command, last step
 
 
 class RealtimeController:
@@ -318,7 +362,8 @@ class RealtimeController:
         state, reference = self._serve(self.controller.params, self.state,
                                        Sample(np.float32(dt), values), self.command,
                                        self._key if key is None else key)
-        reference, status, steps = jax.device_get((reference, state.status, state.counters.steps))
+        reference, status, steps, self_selected = jax.device_get(
+            (reference, state.status, state.counters.steps, state.self_selected))
         latency = time.perf_counter() - start
         stepped = int(steps) > steps_before
         if latency > self.deadline_s:
@@ -331,7 +376,7 @@ class RealtimeController:
             self._last_time = float(t)
         self.state = state
         self.latencies.append(latency)
-        return Tick(reference, STATUS_NAMES[int(status)], stepped, latency)
+        return Tick(reference, STATUS_NAMES[int(status)], stepped, latency, self_selected)
 
     def stats(self) -> dict:
         """Latency percentiles [ms], deadline misses and the loop's counters."""

@@ -66,7 +66,8 @@ STATUS_CODES = {
 STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
 
 # Why a datagram was dropped (the server's counters use these names).
-DROP_REASONS = ("truncated", "malformed", "wrong_magic", "wrong_version", "out_of_order")
+DROP_REASONS = ("truncated", "malformed", "wrong_magic", "wrong_version", "out_of_order",
+                "wrong_peer")
 
 
 class ProtocolError(JexoError, ValueError):
@@ -148,6 +149,15 @@ def pack_reference(message: ReferenceMessage) -> bytes:
         message.client_time_ns, message.server_time_ns, message.step_latency_s,
         *message.theta_d, *message.dtheta_d, *message.K, *message.D,
         *message.mu_f, *message.sigma_f)
+
+
+def pack_reference_values(status: int, seq_answered: int, step_index: int,
+                          client_time_ns: int, server_time_ns: int, step_latency_s: float,
+                          outputs) -> bytes:
+    """Encode a reference from its 40 numbers in wire order (theta_d, dtheta_d, K, D, mu_f,
+    sigma_f): the server's hot path, without building a :class:`ReferenceMessage`."""
+    return _REFERENCE.pack(REFERENCE_MAGIC, VERSION, status, seq_answered, step_index,
+                           client_time_ns, server_time_ns, step_latency_s, *outputs)
 
 
 def unpack_reference(datagram: bytes) -> ReferenceMessage:

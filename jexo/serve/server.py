@@ -19,12 +19,14 @@ from collections.abc import Callable
 import numpy as np
 import uvicorn
 
+from jexo.errors import ConfigError
 from jexo.names import SENSOR_RATE_HZ
 from jexo.propagate.controller import load
 from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController
 from jexo.serve.metrics import SENSOR_PERIOD_S, Metrics
+from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Session
-from jexo.serve.udp import RealtimeLike, UdpServer
+from jexo.serve.udp import RealtimeLike, UdpServer, is_loopback
 from jexo.serve.web import create_app
 
 logger = logging.getLogger("jexo.serve")
@@ -79,42 +81,81 @@ class JexoServer:
     Ports 0 pick free ones; :attr:`udp_address` and :attr:`ui_address` say which. ``reset``
     starts a new stream on the controller when a client sends seq 0 (default: the
     RealtimeController's reset).
+
+    Access: ``token`` guards the page, its websocket and its API (None is allowed on
+    loopback only); ``peer`` pins the UDP sender (required beyond loopback). ``recorder``:
+    a :class:`jexo.serve.record.SessionRecorder` (or None: nothing recorded). ``ramp``:
+    the :class:`jexo.serve.ramp.CommandRamp` (default rates).
     """
 
     def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None,
-                 reset: Callable[[], None] | None = None):
+                 reset: Callable[[], None] | None = None, token: str | None = None,
+                 peer: str | None = None, ramp: CommandRamp | None = None, recorder=None):
+        if token is None and not is_loopback(host):
+            raise ConfigError(f"binding beyond loopback ({host}) needs a page token")
+        self.token = token
         self.session = session or Session()
+        self.recorder = recorder
+        if recorder is not None:
+            self.session.listeners.append(recorder.change)
         # Count deadline misses against the loop's own deadline, where it has one.
         self.metrics = Metrics(deadline_s=getattr(controller, "deadline_s", SENSOR_PERIOD_S))
         if reset is None and isinstance(controller, RealtimeController):
             reset = controller.reset
-        self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset)
+        self.ramp = ramp or CommandRamp()
+        self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset,
+                             peer=peer, ramp=self.ramp, recorder=recorder)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._ui_socket.bind((host, ui_port))
+        try:
+            self._ui_socket.bind((host, ui_port))
+        except OSError:
+            self.udp.socket.close()
+            self._ui_socket.close()
+            raise
         self._ui_socket.listen(128)  # connections queue from now on, before uvicorn runs
         self.ui_address = self._ui_socket.getsockname()
         self._closing = threading.Event()
-        app = create_app(self.session, self.metrics, udp_address=self.udp_address,
-                         closing=self._closing)
+        app = create_app(self.session, self.metrics, token=token,
+                         cookie_name=f"jexo_token_{self.ui_address[1]}",
+                         closing=self._closing, ramp_rates=self.ramp.rate_by_kind,
+                         phase_rate=self.ramp.phase_rate, extra_health=self._health_extra)
         config = uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=2,
-                                lifespan="off")
+                                lifespan="off", access_log=False)  # URLs may carry the token
         self._web = _Uvicorn(config)
         self._web_thread: threading.Thread | None = None
 
+    def _health_extra(self) -> dict:
+        if self.recorder is None:
+            return {"recording": None}
+        stats = self.recorder.stats()
+        return {"recording": {k: stats[k] for k in ("rows", "queued", "overflow", "segments")}}
+
     @property
     def url(self) -> str:
+        """The page's address, without the token."""
         return f"http://{self.ui_address[0]}:{self.ui_address[1]}/"
 
+    @property
+    def login_url(self) -> str:
+        """The page's address with the token (print it on the terminal, never log it)."""
+        return self.url if self.token is None else f"{self.url}?token={self.token}"
+
     def announce(self) -> str:
+        """The start-up lines for the terminal (the page URL carries the token)."""
         host = self.udp_address[0]
-        scope = ("loopback only (this machine); pass --host 0.0.0.0 to listen on the network"
-                 if host.startswith("127.") else "all interfaces: reachable from the network"
-                 if host == "0.0.0.0" else f"interface {host}")
-        return (f"jexo serve: UDP references on {host}:{self.udp_address[1]} ({scope}); "
-                f"therapist page at {self.url}")
+        scope = ("loopback only (this machine); pass --host 0.0.0.0 --peer EXO_HOST to "
+                 "listen on the network" if host.startswith("127.")
+                 else "all interfaces: reachable from the network" if host == "0.0.0.0"
+                 else f"interface {host}")
+        lines = [f"jexo serve: UDP references on {host}:{self.udp_address[1]} ({scope}); "
+                 f"{self.udp.peer.describe()}",
+                 f"therapist page: {self.login_url}"]
+        if self.recorder is not None:
+            lines.append(f"recording this session to {self.recorder.directory}")
+        return "\n".join(lines)
 
     def start(self) -> None:
         """Start the UDP loop and the page in background threads (tests, embedding)."""
@@ -131,6 +172,8 @@ class JexoServer:
             self._web_thread.join(timeout=5)
         self.udp.stop()
         self._ui_socket.close()
+        if self.recorder is not None:
+            self.recorder.close()
 
     def run(self) -> int:
         """Serve in the foreground until SIGINT or SIGTERM; returns the exit code 0."""

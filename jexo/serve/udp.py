@@ -1,47 +1,55 @@
 """The UDP server: a thin Python loop around the real-time controller.
 
-Per datagram: validate -> push the sample into the controller -> reply the latest Reference
-to the sender. Invalid datagrams (truncated, malformed, wrong magic or version, out of
-order) are counted by reason and dropped without a reply; a controller exception is counted
-and answered with the safe fallback (K = D = 0). Nothing a client sends stops the loop.
-NaN samples are passed on: the controller's own fallback handles them.
+Per datagram: check the sender (address pinning, below) -> validate -> ramp the applied
+therapist command one tick toward the target -> push the sample into the controller ->
+reply the latest Reference to the sender -> hand the tick to the session recorder. Invalid
+datagrams (wrong sender, truncated, malformed, wrong magic or version, out of order) are
+counted by reason and dropped without a reply: they change nothing. A controller exception
+is counted and answered with the safe fallback (K = D = 0). Nothing a client sends stops the
+loop. NaN samples are passed on: the controller's own fallback handles them.
 
-One server drives one exoskeleton: every sender's samples feed the same controller, and
-each sender's sequence numbers are checked separately (serial-number arithmetic, so the
-uint32 counter may wrap). Seq 0 starts a new stream: the controller is reset (empty window,
-no previous sample time), so a client that restarts with its clock at 0 is not refused as
-"time going backwards".
+Peer: the loop accepts samples only from the configured peer address (``peer="HOST"`` or
+``"HOST:PORT"``); without one it accepts loopback senders only, and a server bound beyond
+loopback refuses to start without a peer (docs/protocol.md, "Who may send samples").
+
+One server drives one exoskeleton: each sender's sequence numbers are checked separately
+(serial-number arithmetic, so the uint32 counter may wrap). Seq 0 starts a new stream: the
+controller is reset (empty window, no previous sample time), so a client that restarts
+with its clock at 0 is not refused as "time going backwards".
 """
 
 from __future__ import annotations
 
+import ipaddress
 import logging
+import math
 import socket
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
 
 from jexo import names
+from jexo.errors import ConfigError
 from jexo.serve.metrics import Metrics
 from jexo.serve.protocol import (
     STATUS_CODES,
     ProtocolError,
-    ReferenceMessage,
-    SensorMessage,
-    pack_reference,
+    pack_reference_values,
     unpack_sensor,
 )
-from jexo.serve.session import Session
+from jexo.serve.ramp import CommandRamp
+from jexo.serve.session import Published, Session
 
 logger = logging.getLogger("jexo.serve")
 
 MAX_DATAGRAM = 65535  # read whole datagrams so an oversized one is seen as such
 MAX_SENDERS = 64  # sequence state kept for this many recent senders
+N_OUTPUTS = 4 * len(names.JOINTS) + 2 * len(names.FEATURES)  # 40 numbers per reference
+_ZEROS = [0.0] * N_OUTPUTS
 
 
 class RealtimeLike(Protocol):
@@ -51,8 +59,48 @@ class RealtimeLike(Protocol):
 
     def push(self, sample, t: float):
         """Ingest one raw sample (15 values, SENSOR_FIELDS order) taken at time ``t`` [s];
-        return a Tick (``reference``, ``status`` name, ``stepped``, ``latency_s``)."""
+        return a Tick (``reference``, ``status`` name, ``stepped``, ``latency_s``,
+        optionally ``self_selected``)."""
         ...
+
+
+def is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+class PeerFilter:
+    """Address pinning: which senders may feed the controller.
+
+    ``peer`` "HOST" (any port) or "HOST:PORT"; HOST is resolved once, at start. ``None``:
+    loopback senders only (the default for a loopback server).
+    """
+
+    def __init__(self, peer: str | None):
+        self.peer = peer
+        self.host: str | None = None
+        self.port: int | None = None
+        if peer is not None:
+            host, _, port = peer.rpartition(":") if peer.count(":") == 1 else (peer, "", "")
+            try:
+                self.host = socket.gethostbyname(host)
+                self.port = int(port) if port else None
+            except (OSError, ValueError):
+                raise ConfigError(f"peer {peer!r} is not HOST or HOST:PORT of the exoskeleton's "
+                                  f"computer") from None
+
+    def allows(self, sender) -> bool:
+        if self.host is None:
+            return sender[0].startswith("127.")
+        return sender[0] == self.host and (self.port is None or sender[1] == self.port)
+
+    def describe(self) -> str:
+        if self.host is None:
+            return "samples accepted from loopback senders only"
+        port = "any port" if self.port is None else f"port {self.port}"
+        return f"samples accepted only from {self.host} ({port})"
 
 
 class SequenceTracker:
@@ -75,25 +123,46 @@ class SequenceTracker:
 
 
 class UdpServer:
-    """Serve references over UDP; ``port=0`` picks a free port (see :attr:`address`)."""
+    """Serve references over UDP; ``port=0`` picks a free port (see :attr:`address`).
+
+    ``recorder`` (optional): an object with ``record(row)`` taking one tuple per handled
+    sample (see :data:`jexo.serve.record.STREAM_COLUMNS`); it must not block.
+    """
 
     def __init__(self, controller: RealtimeLike, session: Session, metrics: Metrics,
                  host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
-                 reset: Callable[[], None] | None = None):
+                 reset: Callable[[], None] | None = None, peer: str | None = None,
+                 ramp: CommandRamp | None = None, recorder=None):
+        if peer is None and not is_loopback(host):
+            raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
+                              f"of the exoskeleton's computer (--peer HOST[:PORT])")
         self.controller, self.session, self.metrics = controller, session, metrics
         self.reset = reset  # called when a stream starts (seq 0)
+        self.peer = PeerFilter(peer)
+        self.ramp = ramp or CommandRamp()
+        self.recorder = recorder
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind((host, port))
         self.socket.settimeout(poll_s)  # how often the loop looks at the stop flag
         self.address = self.socket.getsockname()
         self._sequences = SequenceTracker()
         self._steps = 0
+        self._last_time = math.nan  # sensor time of the previous accepted sample
+        self._self_selected = None  # FEM means of the latest step (ramp goal on release)
+        self.last_push_s = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def handle(self, datagram: bytes, sender) -> bytes | None:
-        """One datagram in -> the reply datagram, or None if it was dropped."""
+        """One datagram in -> the reply datagram, or None if it was dropped.
+
+        Sets :attr:`last_push_s`, the controller's share of the time spent.
+        """
+        self.last_push_s = 0.0
         self.metrics.received()
+        if not self.peer.allows(sender):
+            self.metrics.dropped("wrong_peer")
+            return None
         try:
             message = unpack_sensor(datagram)
         except ProtocolError as err:
@@ -103,24 +172,52 @@ class UdpServer:
         if not self._sequences.accept(sender, message.seq):
             self.metrics.dropped("out_of_order")
             return None
-        start = time.perf_counter()
+        restart = message.seq == 0
+        push_s = 0.0
         try:
-            if message.seq == 0 and self.reset is not None:
-                self.reset()
-            self.controller.command = self.session.command_arrays  # the latest change
-            tick = self.controller.push(np.asarray(message.values), message.sample_time_s)
+            if restart:
+                if self.reset is not None:
+                    self.reset()
+                self._last_time, self._self_selected = math.nan, None
+            t = message.sample_time_s
+            dt = t - self._last_time
+            if not dt > 0:  # the first sample, NaN, or time not moving forward
+                dt = 0.0
+            if math.isfinite(t) and (dt > 0 or math.isnan(self._last_time)):
+                self._last_time = t
+            self.controller.command = self.ramp.tick(self.session.target, self._self_selected,
+                                                     dt)
+            pushed = time.perf_counter()
+            tick = self.controller.push(np.asarray(message.values), t)
+            push_s = time.perf_counter() - pushed
             stepped, status = bool(tick.stepped), tick.status
             self._steps += stepped
-            reply = _reference_message(tick.reference, status, message, self._steps)
+            selected = getattr(tick, "self_selected", None)
+            if selected is not None and stepped:
+                self._self_selected = selected
+            ref = tick.reference  # wire order: theta_d, dtheta_d, K, D, mu_f, sigma_f
+            values = (ref.theta_d.tolist() + ref.dtheta_d.tolist() + ref.K.tolist()
+                      + ref.D.tolist() + ref.mu_f.tolist() + ref.sigma_f.tolist())
+            if len(values) != N_OUTPUTS:
+                raise ValueError(f"the controller returned {len(values)} numbers, not "
+                                 f"{N_OUTPUTS}")
         except Exception:  # the loop must survive anything; the exo goes transparent
             logger.exception("controller failed on sample seq %d", message.seq)
             stepped, status = False, "error"
-            reply = _fallback_message(message, self._steps)
-        latency_s = time.perf_counter() - start
-        self.metrics.handled(latency_s, status, stepped)
-        reply = replace(reply, server_time_ns=time.time_ns(), step_latency_s=latency_s)
-        self.session.publish(reply, message.sample_time_s)
-        return pack_reference(reply)
+            values = _ZEROS
+        code = STATUS_CODES.get(status, STATUS_CODES["other"])
+        step_index = self._steps % 2**32
+        reply = pack_reference_values(code, message.seq, step_index, message.client_time_ns,
+                                      time.time_ns(), push_s, values)
+        if self.recorder is not None:
+            self.recorder.record((time.time(), message.seq, int(restart), message.sample_time_s,
+                                  *message.values, *self.ramp.record_fields, code,
+                                  int(stepped), step_index, *values, push_s))
+        self.session.publish(Published(status, message.seq, step_index, message.sample_time_s,
+                                       push_s, values, self.ramp.arrays))
+        self.metrics.handled(push_s, status, stepped)
+        self.last_push_s = push_s
+        return reply
 
     def serve_forever(self) -> None:
         """Receive, handle and answer datagrams until :meth:`stop`."""
@@ -134,11 +231,13 @@ class UdpServer:
                     break
                 logger.exception("UDP receive failed")  # e.g. ICMP port unreachable
                 continue
+            received = time.perf_counter()
             reply = self.handle(datagram, sender)
             if reply is not None:
                 try:
                     self.socket.sendto(reply, sender)
-                    self.metrics.sent()
+                    # The server's own path: receive -> reply sent, the controller excluded.
+                    self.metrics.sent(time.perf_counter() - received - self.last_push_s)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
 
@@ -154,24 +253,3 @@ class UdpServer:
         if self._thread is not None:
             self._thread.join()
         self.socket.close()
-
-
-def _reference_message(reference, status: str, message: SensorMessage,
-                       steps: int) -> ReferenceMessage:
-    def row(x) -> tuple[float, ...]:
-        return tuple(np.asarray(x, np.float64).ravel().tolist())
-
-    return ReferenceMessage(
-        status=STATUS_CODES.get(status, STATUS_CODES["other"]), seq_answered=message.seq,
-        step_index=steps % 2**32, client_time_ns=message.client_time_ns,
-        server_time_ns=0, step_latency_s=0.0,
-        theta_d=row(reference.theta_d), dtheta_d=row(reference.dtheta_d),
-        K=row(reference.K), D=row(reference.D),
-        mu_f=row(reference.mu_f), sigma_f=row(reference.sigma_f))
-
-
-def _fallback_message(message: SensorMessage, steps: int) -> ReferenceMessage:
-    zeros4, zeros12 = (0.0,) * len(names.JOINTS), (0.0,) * len(names.FEATURES)
-    return ReferenceMessage(STATUS_CODES["error"], message.seq, steps % 2**32,
-                            message.client_time_ns, 0, 0.0, zeros4, zeros4, zeros4, zeros4,
-                            zeros12, zeros12)

@@ -1,12 +1,12 @@
 // The therapist's page: live state from /ws, commands to /api/*. Plain JS, no build step.
+// The slider ranges and ramp rates come from /api/config (jexo.names.COMMAND_RANGES); the
+// session cookie set at login authorises every request and the websocket.
 "use strict";
 
-const KINDS = [  // feature kind, title, SI -> clinical factor, clinical unit, slider range
-  ["step_height", "Step height", 100, "cm", -20, 20],
-  ["step_length", "Step length", 100, "cm", 0, 80],
-  ["step_clearance", "Step clearance", 100, "cm", 0, 30],
-  ["step_velocity", "Step velocity", 100, "cm/s", 0, 150],
-];
+const TITLES = {step_height: "Step height", step_length: "Step length",
+  step_clearance: "Step clearance", step_velocity: "Step velocity"};
+let KINDS = [];  // feature kind, title, SI -> clinical factor, clinical unit, slider range
+let CONFIG = null;
 const SIDES = [["l", "left"], ["r", "right"]];
 const JOINT_LABELS = {hip_l: "hip L", hip_r: "hip R", knee_l: "knee L", knee_r: "knee R"};
 const K_MAX = {hip: 80, knee: 60}, D_MAX = {hip: 8, knee: 6};  // K_S, D_S (paper Sec. II-D)
@@ -22,6 +22,8 @@ const $ = (id) => document.getElementById(id);
 const fmt = (x, digits = 1) => (x === null || x === undefined ? "–" : x.toFixed(digits));
 
 function buildPage() {
+  KINDS = Object.entries(CONFIG.ranges).map(([kind, r]) => [kind, TITLES[kind] ?? kind,
+    r.clinical_scale, r.clinical_unit, r.min * r.clinical_scale, r.max * r.clinical_scale]);
   const plots = $("plots"), tbody = document.querySelector("#overrides tbody");
   for (const [kind, title, , unit, lo, hi] of KINDS) {
     plots.insertAdjacentHTML("beforeend", `<div class="plot"><span class="title">${title}</span>
@@ -55,6 +57,12 @@ function buildPage() {
      <div class="bar d"><div id="D-bar-${j}"></div></div><span id="D-${j}" class="num"></span>
      </div>`).join("");
   const advance = $("phase-advance");
+  [advance.min, advance.max] = CONFIG.phase_advance_range;
+  const rates = CONFIG.ramp.rates_si_per_s;
+  $("ramp-note").textContent = `Changes ramp at ${100 * rates.step_length} cm/s (length, ` +
+    `height, clearance), ${100 * rates.step_velocity} cm/s per s (velocity), ` +
+    `${CONFIG.ramp.phase_advance_pct_per_s} %/s (phase); if this page disconnects, ` +
+    `commands ${CONFIG.on_disconnect === "hold" ? "hold" : "ramp back to self-selected"}.`;
   advance.addEventListener("input", () => {
     $("phase-advance-value").textContent = `${Number(advance.value).toFixed(1)} %`;
   });
@@ -68,6 +76,7 @@ async function post(url, body) {
   try {
     const response = await fetch(url, {method: "POST", body: JSON.stringify(body),
       headers: {"Content-Type": "application/json"}});
+    if (response.status === 401) { location.replace("/"); return; }
     const answer = await response.json();
     $("error").textContent = response.ok ? "" : answer.error;
     if (response.ok) syncCommand(answer.command, true);
@@ -104,9 +113,11 @@ function setSlider(name, clinical) {
 }
 
 async function refreshChanges() {
-  const changes = await (await fetch("/api/changes")).json();
+  const response = await fetch("/api/changes");
+  if (!response.ok) return;
+  const changes = await response.json();
   $("changes").innerHTML = changes.slice(-12).reverse().map((c) =>
-    `<li>${c.time_utc.slice(11, 23)} ${c.action} ${c.feature ?? ""}
+    `<li>${c.time_utc.slice(11, 23)} ${c.action} ${c.feature ?? c.by ?? ""}
       ${c.value ?? c.delta ?? ""}</li>`).join("");
 }
 
@@ -117,6 +128,12 @@ function onState(state) {
   $("status").className = `badge ${state.status === "ok" ? "" : "warn"}`;
   syncCommand(state.command);
   if (!state.mu_f) return;
+  for (const [kind] of KINDS) for (const [side] of SIDES) {  // applied != target: ramping
+    const name = `${kind}_${side}`, target = state.command.overrides[name];
+    const applied = state.applied.overrides[name];
+    $(`row-${name}`).classList.toggle("ramping", (target === undefined) !== (applied === undefined)
+      || (target !== undefined && Math.abs(target - applied) > 1e-6));
+  }
   features = state.features;
   const sampleKey = `${state.seq}@${state.sample_time_s}`;
   if (sampleKey === lastSeq) {  // no new sample since the last frame: nothing to plot
@@ -195,16 +212,28 @@ function draw() {
 
 function connect() {
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
-  ws.onopen = () => { $("connection").textContent = "live"; $("connection").className = "badge"; };
+  let heartbeat = null;
+  ws.onopen = () => {
+    $("connection").textContent = "live"; $("connection").className = "badge";
+    heartbeat = setInterval(() => ws.send("alive"), 1000);  // the server's dead-man check
+  };
   ws.onmessage = (event) => onState(JSON.parse(event.data));
   ws.onclose = () => {
+    clearInterval(heartbeat);
     $("connection").textContent = "disconnected";
     $("connection").className = "badge off";
     setTimeout(connect, 1000);
   };
 }
 
-buildPage();
-refreshChanges();
-connect();
-requestAnimationFrame(draw);
+async function start() {
+  const response = await fetch("/api/config");
+  if (response.status === 401) { location.replace("/"); return; }
+  CONFIG = await response.json();
+  buildPage();
+  refreshChanges();
+  connect();
+  requestAnimationFrame(draw);
+}
+
+start();
