@@ -21,13 +21,53 @@ harness straps; soft enough that the stance legs carry the rest), a horizontal s
 to a trolley moving with the belt speed (on a treadmill the belt keeps the walker in place),
 and a pitch spring holding the trunk near the planned lean (the harness vest). All of it acts
 on the planar root, as the three ``harness_*`` actuators of x2.xml.
+
+The range of wearers (per condition, :func:`wearer_torque` and :class:`Adaptation`): two
+numbers place a wearer between today's healthy self-willed walker and a weak, guided patient.
+
+- ``strength`` s in [0, 1]: the share of the healthy joint torque the wearer's hip and knee
+  muscles produce. Weakness after stroke or spinal-cord injury is a loss of torque-generating
+  capacity of the affected joints (paretic-limb isokinetic joint torques of roughly 20-60 % of
+  healthy, e.g. Bohannon 2007, Top Stroke Rehabil 14(5); Jonkers et al. 2009, Gait Posture
+  29(1): paretic hip flexor/knee extensor power), modelled as a gain on everything the wearer
+  produces, feedback and feedforward: ``tau_h = s tau_healthy``; the rest of the motion's
+  torque comes from the X2's impedance or is missing (a weak leg sags onto the exo). The
+  ankles (the wearer's own, the X2's are passive) keep levelling the foot at full strength.
+- ``guidance`` g in [0, 1]: how fast the wearer's intent adapts to the exoskeleton. Error-
+  based motor adaptation, the stride-to-stride form used for locomotion with robotic forces
+  (Emken & Reinkensmeyer 2005, IEEE TNSRE 13(1) 33-39; Emken et al. 2007, J Neurophysiol 97,
+  3997-4006: ``x_{n+1} = f x_n + g e_n`` per step, f the retention, g the learning rate; the
+  same single-rate form as Thoroughman & Shadmehr 2000, Nature 407, and Smith et al. 2006,
+  PLoS Biol 4(6) for reaching). Here the state x is an offset of the intended hip and knee
+  angles over the wearer's own gait phase (:data:`ADAPT_BINS` bins per cycle), the error e
+  is what the wearer can feel, the exo's torque on the joint in radians of the nominal
+  stiffness (``-tau_int / K_S``: zero when the exo is transparent, small when it is unsure),
+  averaged per phase bin over a stride and applied at the leg's next heel strike. g is the
+  learning rate (g = 0: today's wearer, the intent never changes; g = 1: the whole felt
+  error is taken up every stride, so a strong wearer's intent converges onto the reference
+  within a few strides, as the paper's users did); the retention f is 1 (no forgetting
+  within a session; Smith et al.'s slow process retains ~0.99 per trial). Reported rates of
+  locomotor adaptation (split-belt treadmill, Reisman et al. 2005, J Neurophysiol 94,
+  2403-2415: tens of strides) correspond to g of about 0.05-0.3: g = 1 is the upper end.
+  Because the stride length on a treadmill is fixed by the belt speed times the stride
+  time, a wearer whose intent takes longer steps slows their cadence: at each heel strike
+  the own gait's clock runs at ``l_own / l_intent`` (the ratio of the landing step lengths of
+  the own and the adapted intent, by forward kinematics), clipped to [0.5, 2].
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax.numpy as jnp
+
+from jexo.data.kinematics import relative_foot_position
+from jexo.x2_constants import K_S
+
+ADAPT_BINS = 20  # phase bins of the intent offset (5 % of the cycle each)
+LEGS = (0, 1, 0, 1)  # the leg of each joint in JOINTS order
+CLOCK_LIMITS = (0.5, 2.0)  # the own gait's clock rate stays within these
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,16 +104,19 @@ class HarnessConfig:
     d_pitch: float = 300.0  # Nm s/rad
 
 
-def wearer_torque(q, dq, q_int, dq_int, feedforward, foot_load, cfg: WearerConfig):
+def wearer_torque(q, dq, q_int, dq_int, feedforward, foot_load, cfg: WearerConfig,
+                  strength=1.0):
     """The wearer's joint torques [Nm] (4,) toward the intended angles and velocities.
 
     ``feedforward`` (4,) [Nm] is the inverse-dynamics torque of the intended acceleration
-    (inertial + gravity + Coriolis); ``foot_load`` (2,) [N] the foot-plate loads (l, r).
+    (inertial + gravity + Coriolis); ``foot_load`` (2,) [N] the foot-plate loads (l, r);
+    ``strength`` the share of the healthy torque the wearer produces (module docstring).
     """
     kp, kd = cfg.gains()
     loaded = jnp.clip(foot_load / cfg.full_load_n, 0.0, 1.0)
     scale = 1.0 + (cfg.stance_gain - 1.0) * jnp.concatenate([loaded, loaded])  # hips, knees
-    return scale * (kp * (q_int - q) + kd * (dq_int - dq)) + cfg.feedforward * feedforward
+    healthy = scale * (kp * (q_int - q) + kd * (dq_int - dq)) + cfg.feedforward * feedforward
+    return strength * healthy
 
 
 def ankle_torque(foot_pitch, ankle_velocity, cfg: WearerConfig):
@@ -98,3 +141,94 @@ def harness_force(root, droot, target, total_mass, cfg: HarnessConfig, gravity=9
           - cfg.d_z * droot[1])
     tp = cfg.k_pitch * (target[2] - root[2]) - cfg.d_pitch * droot[2]
     return jnp.stack([fx, fz, tp])
+
+
+class Adaptation(NamedTuple):
+    """The guided wearer's state (module docstring): intent offset and the gait clock."""
+
+    offset: jnp.ndarray  # (4, ADAPT_BINS) intended-angle offset per own-phase bin [rad]
+    error_sum: jnp.ndarray  # (4, ADAPT_BINS) felt error summed over the current stride
+    error_count: jnp.ndarray  # (4, ADAPT_BINS) ticks summed
+    lag: jnp.ndarray  # () own-gait time minus real time [s] (the clock runs at ``rate``)
+    rate: jnp.ndarray  # () clock rate: l_own / l_intent at the last heel strike
+    prev_phase: jnp.ndarray  # (2,) own phase [%] at the previous tick
+    strides: jnp.ndarray  # (2,) heel strikes (updates) so far per leg
+
+
+def init_adaptation(dtype=jnp.float32) -> Adaptation:
+    z = jnp.zeros((4, ADAPT_BINS), dtype)
+    return Adaptation(z, z, z, jnp.zeros((), dtype), jnp.ones((), dtype),
+                      jnp.zeros(2, dtype), jnp.zeros(2, dtype))
+
+
+def _periodic(table, phase):
+    """Linear interpolation of per-joint (4, B) periodic tables at each joint's phase (4,)."""
+    bins = table.shape[-1]
+    x = phase / 100.0 * bins
+    i0 = jnp.floor(x).astype(jnp.int32) % bins
+    w = x - jnp.floor(x)
+    rows = jnp.arange(4)
+    return table[rows, i0] * (1.0 - w) + table[rows, (i0 + 1) % bins] * w
+
+
+def _derivative(table):
+    """Central difference of periodic (4, B) tables per % of the cycle."""
+    step = 100.0 / table.shape[-1]
+    return (jnp.roll(table, -1, axis=-1) - jnp.roll(table, 1, axis=-1)) / (2.0 * step)
+
+
+def adapted_intent(state: Adaptation, q_own, dq_own, ddq_own, phase, phase_rate):
+    """The wearer's intent (angles, velocities, accelerations; (4,) each) at own phase.
+
+    ``q_own`` etc. are the own gait at the clock's time (its own time derivatives);
+    ``phase`` (2,) the own gait phase per leg [%], ``phase_rate`` (2,) [%/s of own time].
+    """
+    legs = jnp.asarray(LEGS)
+    ph, rate = phase[legs], phase_rate[legs] * state.rate
+    d1 = _derivative(state.offset)
+    d2 = _derivative(d1)
+    q = q_own + _periodic(state.offset, ph)
+    dq = dq_own * state.rate + _periodic(d1, ph) * rate
+    ddq = ddq_own * state.rate**2 + _periodic(d2, ph) * rate**2
+    return q, dq, ddq
+
+
+def adapt(state: Adaptation, tau_int, engaged, phase, guidance, q_own, trunk, thigh_m,
+          shank_m, tick_s) -> Adaptation:
+    """One tick of the guided wearer: feel the exo, and at a heel strike update the intent.
+
+    ``engaged``: the exo's impedance is on (only then is there anything to feel);
+    ``phase`` (2,) is the own gait phase at this tick [%]; a leg's heel strike is its phase
+    wrapping around. ``q_own``, ``trunk`` give the own gait's pose for the step-length ratio;
+    ``thigh_m``, ``shank_m`` the wearer's segment lengths.
+    """
+    legs = jnp.asarray(LEGS)
+    bins = state.offset.shape[-1]
+    k_s = jnp.asarray(K_S, tau_int.dtype)
+    felt = -tau_int / k_s  # the exo's pull on each joint, in radians of nominal stiffness
+    node = jnp.round(phase[legs] / 100.0 * bins).astype(jnp.int32) % bins
+    hot = jnp.zeros_like(state.error_sum).at[jnp.arange(4), node].set(
+        engaged.astype(state.error_sum.dtype))
+    error_sum = state.error_sum + hot * felt[:, None]
+    error_count = state.error_count + hot
+
+    strike = phase < state.prev_phase - 50.0  # (2,) the own phase wrapped: heel strike
+    joint_strike = strike[legs][:, None]
+    mean = error_sum / jnp.maximum(error_count, 1.0)
+    step = guidance * jnp.where(error_count > 0, mean, 0.0)
+    step = 0.25 * jnp.roll(step, 1, -1) + 0.5 * step + 0.25 * jnp.roll(step, -1, -1)
+    offset = jnp.where(joint_strike, state.offset + step, state.offset)
+    error_sum = jnp.where(joint_strike, 0.0, error_sum)
+    error_count = jnp.where(joint_strike, 0.0, error_count)
+
+    # Cadence: the landing leg's step length, own gait vs adapted intent.
+    q_int = q_own + _periodic(offset, phase[legs])
+    own = relative_foot_position(*q_own[jnp.array([0, 2, 1, 3])], trunk, thigh_m, shank_m)[0]
+    new = relative_foot_position(*q_int[jnp.array([0, 2, 1, 3])], trunk, thigh_m, shank_m)[0]
+    landing = jnp.where(strike[0], 1.0, -1.0)  # left lands: l = x_l - x_r
+    l_own, l_new = landing * own, landing * new
+    ratio = jnp.where((l_own > 0.03) & (l_new > 0.03), l_own / jnp.maximum(l_new, 1e-3), 1.0)
+    rate = jnp.where(jnp.any(strike), jnp.clip(ratio, *CLOCK_LIMITS), state.rate)
+    rate = jnp.where(guidance > 0, rate, 1.0)
+    return Adaptation(offset, error_sum, error_count, state.lag + (rate - 1.0) * tick_s, rate,
+                      phase, state.strides + strike.astype(state.strides.dtype))

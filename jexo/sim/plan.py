@@ -16,7 +16,7 @@ import numpy as np
 from jexo.propagate.command import Command, CommandArrays, as_command_arrays
 from jexo.sim.anthropometry import Body
 from jexo.sim.rollout import PLAN_RATE_HZ, Condition, Plan, RolloutConfig
-from jexo.sim.terrain import from_footholds
+from jexo.sim.terrain import from_footholds, ramp_from_footholds
 from jexo.sim.x2_model import body_leaves, layout, load_mj_model
 
 ANKLE_LIMIT_RAD = 0.6  # x2.xml ankle range
@@ -40,7 +40,11 @@ def make_plan(q: np.ndarray, phase: np.ndarray, pelvis_x: np.ndarray, pelvis_z: 
     speed = np.gradient(np.asarray(pelvis_x, np.float64), dt)
     harness = np.stack([pelvis_x, pelvis_z, trunk_rad, speed], axis=1)
     phase = np.nan_to_num(np.asarray(phase, np.float64))
-    return Plan(*(np.asarray(a, np.float32) for a in (q, dq, ddq, harness, phase)))
+    # The phase's rate through its wraps (a heel strike resets it from ~100 to 0).
+    steps = np.diff(phase, axis=0)
+    steps = np.where(steps < -50.0, steps + 100.0, steps)
+    rate = np.clip(np.concatenate([steps[:1], steps]) / dt, 0.0, None)
+    return Plan(*(np.asarray(a, np.float32) for a in (q, dq, ddq, harness, phase, rate)))
 
 
 def intent_plan(subject, segments: Sequence, seed: int = 0) -> tuple[Body, Plan, np.ndarray]:
@@ -70,7 +74,14 @@ def intent_plan(subject, segments: Sequence, seed: int = 0) -> tuple[Body, Plan,
     # The floor plane is the lowest ground: a descent is lifted onto boxes above it.
     lift = max(0.0, -float(np.min(zs)))
     plan = plan._replace(harness=plan.harness + np.float32([0.0, lift, 0.0, 0.0]))
-    return Body.from_subject(subject), plan, from_footholds(np.array(xs), np.array(zs) + lift)
+    ramps = [s.terrain.incline_deg for s in segments if s.terrain.kind == "ramp"]
+    if ramps:  # one slab (the model's boxes cannot step a slope foothold by foothold)
+        if len(set(ramps)) > 1 or any(s.terrain.kind == "stairs" for s in segments):
+            raise ValueError("a simulated trial holds one ramp incline and no stairs")
+        boxes = ramp_from_footholds(np.array(xs), np.array(zs) + lift, ramps[0])
+    else:
+        boxes = from_footholds(np.array(xs), np.array(zs) + lift)
+    return Body.from_subject(subject), plan, boxes
 
 
 def initial_qpos(body: Body, plan: Plan) -> np.ndarray:
@@ -102,13 +113,18 @@ def make_condition(body: Body, plan: Plan, terrain: np.ndarray, *,
                    closed_loop: Sequence[float] | float = 1.0,
                    k_scale: float | Sequence[float] = 1.0,
                    d_scale: float | Sequence[float] = 1.0,
+                   strength: float = 1.0, guidance: float = 0.0,
                    seed: int = 0) -> Condition:
     """One condition (numpy leaves, unbatched); stack several with :func:`stack_conditions`.
 
     ``commands`` is one command for the whole loop or one per update; ``closed_loop`` 1
     (impedance on) or 0 (transparent), scalar or per update; ``k_scale`` / ``d_scale``
-    multiply K and D (scalars or (4,) in JOINTS order).
+    multiply K and D (scalars or (4,) in JOINTS order); ``strength`` and ``guidance`` place
+    the wearer in the range of :mod:`jexo.sim.human` (1, 0: healthy, ignores the exo).
     """
+    for name, value in (("strength", strength), ("guidance", guidance)):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"wearer {name} must lie in [0, 1], got {value}")
     updates = config.updates
     need = int(np.ceil(config.duration_s * PLAN_RATE_HZ)) + 2
     if plan.q.shape[0] < need:
@@ -130,12 +146,24 @@ def make_condition(body: Body, plan: Plan, terrain: np.ndarray, *,
         command=command_schedule(commands),
         closed_loop=np.array(closed, np.float32),
         gain_scale=gains,
+        wearer=np.array([strength, guidance], np.float32),
         key=np.asarray(np.random.SeedSequence(seed).generate_state(2), np.uint32),
     )
 
 
 def stack_conditions(conditions: Sequence[Condition]) -> Condition:
-    """Stack conditions along a new leading axis (all plans must have the same length)."""
+    """Stack conditions along a new leading axis.
+
+    Shorter plans are padded to the longest by holding their last sample (which is what the
+    rollout's interpolation does beyond a plan's end anyway).
+    """
     import jax
 
+    longest = max(c.plan.q.shape[0] for c in conditions)
+
+    def hold(plan):
+        return Plan(*(np.concatenate([x, np.repeat(x[-1:], longest - x.shape[0], 0)])
+                      for x in plan))
+
+    conditions = [c._replace(plan=hold(c.plan)) for c in conditions]
     return jax.tree.map(lambda *xs: np.stack(xs), *conditions)

@@ -47,8 +47,11 @@ from jexo.sim import metrics
 from jexo.sim.human import (
     HarnessConfig,
     WearerConfig,
+    adapt,
+    adapted_intent,
     ankle_torque,
     harness_force,
+    init_adaptation,
     wearer_torque,
 )
 from jexo.sim.terrain import apply_terrain
@@ -92,6 +95,7 @@ class Plan(NamedTuple):
     ddq: jax.Array  # (P, 4) intended joint accelerations [rad/s^2]
     harness: jax.Array  # (P, 4) trolley x [m], pelvis height [m], trunk lean [rad], belt [m/s]
     phase: jax.Array  # (P, 2) intended gait phase per leg [% of the cycle]
+    phase_rate: jax.Array  # (P, 2) its rate [%/s]
 
 
 class Condition(NamedTuple):
@@ -105,6 +109,7 @@ class Condition(NamedTuple):
     command: CommandArrays  # leaves with a leading (updates,) axis: the therapist's schedule
     closed_loop: jax.Array  # (updates,) 1 = impedance on, 0 = transparent
     gain_scale: jax.Array  # (2, 4) multipliers of K and D (K_S / D_S scales), JOINTS order
+    wearer: jax.Array  # (2,) strength, guidance (jexo.sim.human; 1, 0 = today's wearer)
     key: jax.Array  # (2,) uint32 raw PRNG key
 
 
@@ -114,7 +119,9 @@ class Trace(NamedTuple):
     time: jax.Array  # (U,) s
     q: jax.Array  # (U, 4)
     dq: jax.Array  # (U, 4)
-    q_intent: jax.Array  # (U, 4)
+    q_intent: jax.Array  # (U, 4) the wearer's (adapted) intent
+    q_own: jax.Array  # (U, 4) the wearer's own gait (before adaptation) at their clock
+    trunk_intent: jax.Array  # (U,) planned trunk lean at the wearer's clock [rad]
     tau_int: jax.Array  # (U, 4) interaction torque set-point [Nm]
     power: jax.Array  # (U, 4) tau_int * dq [W] (negative = assistance)
     theta_d: jax.Array  # (U, 4)
@@ -122,7 +129,8 @@ class Trace(NamedTuple):
     D: jax.Array  # (U, 4)
     mu_f: jax.Array  # (U, 12)
     sigma_f: jax.Array  # (U, 12)
-    phase: jax.Array  # (U, 2) intended gait phase [%]
+    phase: jax.Array  # (U, 2) the wearer's own gait phase [%]
+    clock_rate: jax.Array  # (U,) rate of the wearer's gait clock (1 = their own cadence)
     root: jax.Array  # (U, 3) pelvis x, z, pitch
     foot_load: jax.Array  # (U, 2) foot-plate normal force [N]
     fallback: jax.Array  # (U,) bool
@@ -144,6 +152,17 @@ def _interp(table, t_s):
     i0 = jnp.clip(jnp.floor(x).astype(jnp.int32), 0, table.shape[0] - 2)
     w = x - i0
     return table[i0] * (1.0 - w) + table[i0 + 1] * w
+
+
+def _interp_phase(table, t_s):
+    """:func:`_interp` for a gait phase in [0, 100): across a wrap (heel strike) it goes
+    on from ~100 and wraps, instead of sliding back through the cycle."""
+    x = jnp.clip(t_s * PLAN_RATE_HZ, 0.0, table.shape[0] - 1.0)
+    i0 = jnp.clip(jnp.floor(x).astype(jnp.int32), 0, table.shape[0] - 2)
+    w = x - i0
+    before, after = table[i0], table[i0 + 1]
+    after = jnp.where(after < before - 50.0, after + 100.0, after)
+    return jnp.mod(before * (1.0 - w) + after * w, 100.0)
 
 
 def _friction(dq):
@@ -182,19 +201,27 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
     key = jax.random.wrap_key_data(cond.key)
     n_ch = len(names.CHANNELS)
 
+    strength, guidance = cond.wearer[0], cond.wearer[1]
+    thigh_m, shank_m = -cond.body["shank_pos_z"], -cond.body["foot_pos_z"]
+
     def tick(carry, _):
-        d, window, filled, prev, ref, fallback, acc, tick_i = carry
+        d, window, filled, prev, ref, fallback, acc, tick_i, wearer = carry
         t = (tick_i * tick_us).astype(jnp.float32) * 1e-6
+        own_t = t + wearer.lag  # the wearer's gait clock (== t unless guided)
         q, dq = d.qpos[jq], d.qvel[jd]
         theta = d.sensordata[lay.sensor_angle]
         dtheta = d.sensordata[lay.sensor_velocity]
         tau_int = impedance_torque(theta, dtheta, ref.theta_d, ref.dtheta_d, ref.K, ref.D,
                                    cfg.limits)
-        q_int, dq_int = _interp(cond.plan.q, t), _interp(cond.plan.dq, t)
-        accel = jnp.zeros(m.nv, dtype).at[jd].set(_interp(cond.plan.ddq, t))
+        q_own = _interp(cond.plan.q, own_t)
+        phase = _interp_phase(cond.plan.phase, own_t)
+        q_int, dq_int, ddq_int = adapted_intent(
+            wearer, q_own, _interp(cond.plan.dq, own_t), _interp(cond.plan.ddq, own_t),
+            phase, _interp(cond.plan.phase_rate, own_t))
+        accel = jnp.zeros(m.nv, dtype).at[jd].set(ddq_int)
         feedforward = mjx.mul_m(m, d, accel)[jd] + d.qfrc_bias[jd]
         human = wearer_torque(q, dq, q_int, dq_int, feedforward,
-                              d.sensordata[lay.sensor_foot_load], cfg.wearer)
+                              d.sensordata[lay.sensor_foot_load], cfg.wearer, strength)
         ankle = d.qpos[lay.ankle_qpos]
         foot_pitch = d.qpos[lay.root_qpos[2]] - q[:2] + q[2:] - ankle
         ankles = ankle_torque(foot_pitch, d.qvel[lay.ankle_dof], cfg.wearer)
@@ -202,8 +229,11 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         root = jnp.stack([d.xpos[lay.body["pelvis"], 0], d.xpos[lay.body["pelvis"], 2],
                           d.qpos[lay.root_qpos[2]]])
         droot = d.qvel[lay.root_dof]
-        harness = harness_force(root, droot, _interp(cond.plan.harness, t), cond.total_mass,
-                                cfg.harness)
+        # The trolley moves with the belt (real time); height and lean belong to the gait.
+        planned = _interp(cond.plan.harness, t)
+        gait_path = _interp(cond.plan.harness, own_t)
+        planned = planned.at[1:3].set(gait_path[1:3])
+        harness = harness_force(root, droot, planned, cond.total_mass, cfg.harness)
         ctrl = jnp.zeros(m.nu, dtype)
         ctrl = ctrl.at[lay.exo_act].set(jnp.clip(exo, -cfg.limits.torque_limit_nm,
                                                  cfg.limits.torque_limit_nm))
@@ -223,18 +253,20 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
         window = jnp.where(due, jnp.concatenate([window[1:], point[None]]), window)
         filled = filled + due.astype(filled.dtype)
 
-        planned = _interp(cond.plan.harness, t)
+        engaged = jnp.any(ref.K + ref.D > 0)
         acc = metrics.accumulate(acc, metrics.TickValues(
             t=t, q=q, dq=dq, q_intent=q_int, theta_d=ref.theta_d, tau_int=tau_int,
-            closed_loop=jnp.any(ref.K + ref.D > 0), fallback=fallback,
+            closed_loop=engaged, fallback=fallback,
             pelvis_drop=root[1] - planned[1], trunk=root[2],
             finite=jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)),
             foot_load=foot_load))
-        carry = (d, window, filled, sample, ref, fallback, acc, tick_i + 1)
-        return carry, (tau_int, tau_int * dq, foot_load, root)
+        wearer = adapt(wearer, tau_int, engaged, phase, guidance, q_own, gait_path[2],
+                       thigh_m, shank_m, cfg.tick_s)
+        carry = (d, window, filled, sample, ref, fallback, acc, tick_i + 1, wearer)
+        return carry, (tau_int, tau_int * dq, foot_load, root, q_int, q_own)
 
     def update(carry, inputs):
-        d, window, filled, prev, _, _, acc, tick_i = carry
+        d, window, filled, prev, _, _, acc, tick_i, wearer = carry
         command, closed, index = inputs
         raw = controller(params, window, command, jax.random.fold_in(key, index))
         ready = filled >= window.shape[0]
@@ -247,17 +279,19 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
             K=jnp.where(on, raw.K * cond.gain_scale[0], 0.0),
             D=jnp.where(on, raw.D * cond.gain_scale[1], 0.0))
         fallback = (closed > 0) & ready & ~ok  # warming up (window not full) is no fallback
-        carry = (d, window, filled, prev, ref, fallback, acc, tick_i)
-        carry, (tau_int, power, foot_load, root) = jax.lax.scan(
+        carry = (d, window, filled, prev, ref, fallback, acc, tick_i, wearer)
+        carry, (tau_int, power, foot_load, root, q_int, q_own) = jax.lax.scan(
             tick, carry, None, length=cfg.ticks_per_update)
-        d = carry[0]
-        t = carry[-1].astype(jnp.float32) * (tick_us * 1e-6)
+        d, wearer = carry[0], carry[-1]
+        t = carry[-2].astype(jnp.float32) * (tick_us * 1e-6)
+        own_t = t + wearer.lag
         q, dq = d.qpos[jq], d.qvel[jd]
-        out = Trace(time=t, q=q, dq=dq, q_intent=_interp(cond.plan.q, t), tau_int=tau_int[-1],
+        out = Trace(time=t, q=q, dq=dq, q_intent=q_int[-1], q_own=q_own[-1],
+                    trunk_intent=_interp(cond.plan.harness, own_t)[2], tau_int=tau_int[-1],
                     power=jnp.mean(power, axis=0), theta_d=ref.theta_d, K=ref.K,
                     D=ref.D, mu_f=ref.mu_f, sigma_f=ref.sigma_f,
-                    phase=_interp(cond.plan.phase, t), root=root[-1],
-                    foot_load=foot_load[-1], fallback=fallback)
+                    phase=_interp_phase(cond.plan.phase, own_t), clock_rate=wearer.rate,
+                    root=root[-1], foot_load=foot_load[-1], fallback=fallback)
         return carry, out if cfg.record else None
 
     zeros4 = jnp.zeros(4, dtype)
@@ -265,7 +299,8 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
     ref0 = Reference(zeros12, zeros12, d.qpos[jq], zeros4, zeros4, zeros4)
     window0 = jnp.zeros((names.WINDOW_LENGTH, n_ch), dtype)
     carry = (d, window0, jnp.zeros((), jnp.int32), jnp.zeros(n_ch, dtype), ref0,
-             jnp.zeros((), bool), metrics.init_accumulator(dtype), jnp.zeros((), jnp.int32))
+             jnp.zeros((), bool), metrics.init_accumulator(dtype), jnp.zeros((), jnp.int32),
+             init_adaptation(dtype))
     inputs = (cond.command, cond.closed_loop, jnp.arange(cfg.updates))
     carry, trace = jax.lax.scan(update, carry, inputs)
     return Result(acc=carry[6], trace=trace)

@@ -10,6 +10,11 @@ sampled uniformly (lists are sampled from) for N conditions. Factors (defaults i
 - ``phase_advance``: % of the gait cycle [0]
 - ``k_scale``, ``d_scale``: multipliers of the controller's K and D [1]
 - ``closed``: 1 impedance on, 0 transparent [1]
+- ``strength``: share of the healthy joint torque the wearer produces, 0..1 [1]
+- ``guidance``: the wearer's per-stride learning rate toward the exo, 0..1 [0]
+  (:mod:`jexo.sim.human`; 1, 0 is the healthy wearer who ignores the exo)
+- ``terrain``: ``level``, ``ramp_up``, ``ramp_down`` (5 deg), ``stairs_up``,
+  ``stairs_down`` (16 cm risers, 28 cm treads, after a level approach) [level]
 - ``subject``: index into the cohort drawn with ``seed`` [0]; ``subjects=N`` is shorthand for
   ``subject=0,...,N-1``
 - ``mc``: Monte-Carlo replicate (the PRNG key) [0]
@@ -33,11 +38,19 @@ from jexo.propagate.command import Command
 
 FACTORS = {"speed": 0.14, "clearance": None, "step_length": None, "step_velocity": None,
            "phase_advance": 0.0, "k_scale": 1.0, "d_scale": 1.0, "closed": 1.0,
-           "subject": 0, "mc": 0}
+           "strength": 1.0, "guidance": 0.0, "terrain": "level", "subject": 0, "mc": 0}
+TERRAINS = ("level", "ramp_up", "ramp_down", "stairs_up", "stairs_down")
+RAMP_DEG = 5.0
+STAIR_RISE_M = 0.16
+APPROACH_S = 2.0  # level walking before a ramp or stairs
+STAIR_STEPS = 4  # stairs: this many risers, then a landing (the model has 6 boxes)
+TRACKING_SHOWN = ("realized_step_length", "error_step_length", "realized_step_clearance",
+                  "error_step_clearance", "stair_height_error_max")
 SCALARS = {"duration": 4.0, "seed": 0, "random": 0}
 OVERRIDES = {"clearance": "step_clearance", "step_length": "step_length",
              "step_velocity": "step_velocity"}
 INTENT_PAD_S = 0.5  # intent beyond the rollout's end (the plan is interpolated up to it)
+GUIDED_PAD = 1.0  # a guided wearer's clock may run up to 2x: plan this share more
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +77,13 @@ def parse_spec(text: str) -> SweepSpec:
         try:
             if name == "subjects":
                 factors["subject"] = tuple(range(int(values)))
+            elif name == "terrain":
+                kinds = tuple(v.strip() for v in values.split(","))
+                unknown = [k for k in kinds if k not in TERRAINS]
+                if unknown:
+                    raise ConfigError(f"unknown terrain {unknown[0]!r}; known: "
+                                      f"{', '.join(TERRAINS)}")
+                factors[name] = kinds
             elif name in SCALARS:
                 scalars[name] = type(SCALARS[name])(float(values))
             elif ":" in values:
@@ -73,6 +93,11 @@ def parse_spec(text: str) -> SweepSpec:
                 factors[name] = tuple(float(v) for v in values.split(","))
         except ValueError:
             raise ConfigError(f"sweep spec item {item!r}: values must be numbers") from None
+    for name in ("strength", "guidance"):
+        values = factors.get(name, ())
+        bounds = values[1:] if values and values[0] == "range" else values
+        if any(not 0.0 <= v <= 1.0 for v in bounds):
+            raise ConfigError(f"sweep factor {name} must lie in [0, 1], got {values}")
     ranges = [n for n, v in factors.items() if v and v[0] == "range"]
     if ranges and not scalars["random"]:
         raise ConfigError(f"ranges ({', '.join(ranges)}) need random=N")
@@ -109,13 +134,41 @@ def _cohort(seed: int, n: int):
     return sample_subjects(n, seed)
 
 
-@functools.cache
-def _intent(seed: int, subject: int, speed: float, duration_s: float):
+def terrain_segments(terrain: str, speed: float, duration_s: float) -> list:
+    """The wearer's segments for a terrain factor value (a level approach before slopes)."""
+    from jexo.data.synthetic import terrain as ground
     from jexo.data.synthetic.terrain import Segment
+
+    if terrain == "level":
+        return [Segment(duration_s, speed_m_s=speed)]
+    if terrain in ("ramp_up", "ramp_down"):
+        incline = RAMP_DEG if terrain == "ramp_up" else -RAMP_DEG
+        return [Segment(APPROACH_S, speed_m_s=speed),
+                Segment(duration_s - APPROACH_S, terrain=ground.ramp(incline),
+                        speed_m_s=speed)]
+    rise = STAIR_RISE_M if terrain == "stairs_up" else -STAIR_RISE_M
+    stair = ground.stairs(rise)
+    # STAIR_STEPS risers: the stairs segment lasts as long as that many steps take.
+    stairs_s = min(duration_s - APPROACH_S, STAIR_STEPS * stair.tread_m / speed)
+    rest = duration_s - APPROACH_S - stairs_s
+    segments = [Segment(APPROACH_S, speed_m_s=speed),
+                Segment(stairs_s, terrain=stair, speed_m_s=speed)]
+    return segments + ([Segment(rest, speed_m_s=speed)] if rest > 0 else [])
+
+
+@functools.cache
+def _intent(seed: int, subject: int, speed: float, duration_s: float, terrain: str = "level",
+            guided: bool = False):
+    import dataclasses
+
     from jexo.sim.plan import intent_plan
 
     who = _cohort(seed, max(subject + 1, 8))[subject]
-    return intent_plan(who, [Segment(duration_s + INTENT_PAD_S, speed_m_s=speed)], seed=seed)
+    pad = INTENT_PAD_S + (GUIDED_PAD * duration_s if guided else 0.0)
+    segments = terrain_segments(terrain, speed, duration_s)
+    segments[-1] = dataclasses.replace(segments[-1],
+                                       duration_s=segments[-1].duration_s + pad)
+    return intent_plan(who, segments, seed=seed)
 
 
 def command_for(row: dict) -> Command:
@@ -131,12 +184,47 @@ def conditions(rows: list[dict], spec: SweepSpec, config) -> list:
 
     out = []
     for row in rows:
-        body, plan, terrain = _intent(spec.seed, row["subject"], row["speed"], spec.duration_s)
+        body, plan, terrain = _intent(spec.seed, row["subject"], row["speed"], spec.duration_s,
+                                      row["terrain"], row["guidance"] > 0)
         out.append(make_condition(body, plan, terrain, config=config,
                                   commands=command_for(row), closed_loop=row["closed"],
                                   k_scale=row["k_scale"], d_scale=row["d_scale"],
+                                  strength=row["strength"], guidance=row["guidance"],
                                   seed=spec.seed * 100_003 + row["mc"]))
     return out
+
+
+def commanded_kinds(row: dict) -> dict:
+    """The row's therapist settings by feature kind (jexo.sim.tracking.KINDS), or None."""
+    return {OVERRIDES[k]: row[k] for k in OVERRIDES}
+
+
+def add_tracking(rows: list[dict], spec: SweepSpec, trace, *,
+                 settle_strides: int | None = None) -> None:
+    """Add the realized-vs-commanded columns of :mod:`jexo.sim.tracking` to each row."""
+    from jexo.sim import tracking
+
+    settle = tracking.SETTLE_STRIDES if settle_strides is None else settle_strides
+    for i, row in enumerate(rows):
+        body, plan, _ = _intent(spec.seed, row["subject"], row["speed"], spec.duration_s,
+                                row["terrain"], row["guidance"] > 0)
+        time = np.asarray(trace.time[i])
+        walked, landed = tracking.realized_strides(
+            time, trace.q[i], np.asarray(trace.root[i])[:, 2], trace.foot_load[i],
+            body.thigh_m, body.shank_m)
+        own, own_landed = tracking.intended_strides(plan, body.thigh_m, body.shank_m)
+        reference = tracking.reference_strides(time, trace.theta_d[i],
+                                               np.asarray(trace.root[i])[:, 2], walked,
+                                               body.thigh_m, body.shank_m)
+        row.update(tracking.tracking_summary(walked, own, commanded_kinds(row), 0.0,
+                                             float(time[-1]), settle, reference))
+        if row["terrain"].startswith("stairs"):
+            errors = tracking.step_height_errors(landed, own_landed, 0.5 * STAIR_RISE_M)
+            row["stair_landings"] = float(len(errors))
+            row["stair_height_error_max"] = (float(np.max(np.abs(errors))) if len(errors)
+                                             else float("nan"))
+            row["stair_height_error_median"] = (float(np.median(errors)) if len(errors)
+                                                else float("nan"))
 
 
 def run_sweep(model, params, controller, spec: SweepSpec, *, config=None, chunk: int = 64,
@@ -168,6 +256,8 @@ def run_sweep(model, params, controller, spec: SweepSpec, *, config=None, chunk:
     result = jax.tree.map(lambda *xs: np.concatenate(xs)[:len(conds)], *results)
     values = finalize(result.acc)
     table = [row | {k: _plain(v[i]) for k, v in values.items()} for i, row in enumerate(rows)]
+    if result.trace is not None:
+        add_tracking(table, spec, result.trace)
     return table, result
 
 
@@ -181,9 +271,11 @@ def write_table(rows: list[dict], out_dir: str | Path) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "results.json", "csv": out / "results.csv"}
-    paths["json"].write_text(json.dumps(rows, indent=1) + "\n")
-    columns = list(rows[0])
+    plain = [{k: None if isinstance(v, float) and v != v else v for k, v in r.items()}
+             for r in rows]  # NaN (not measured) as JSON null
+    paths["json"].write_text(json.dumps(plain, indent=1) + "\n")
+    columns = list(dict.fromkeys(c for r in rows for c in r))  # rows may differ (stairs)
     lines = [",".join(columns)]
-    lines += [",".join("" if r[c] is None else str(r[c]) for c in columns) for r in rows]
+    lines += [",".join("" if r.get(c) is None else str(r[c]) for c in columns) for r in rows]
     paths["csv"].write_text("\n".join(lines) + "\n")
     return paths

@@ -104,6 +104,37 @@ def from_footholds(ankle_x, surface_z, tread_m: float = 0.28,
     return boxes
 
 
+def ramp_from_footholds(ankle_x, surface_z, incline_deg: float,
+                        foot_centre_m: float = 0.075) -> np.ndarray:
+    """One ramp slab (and the platform a descent starts from) under planned footholds.
+
+    The footholds ``(ankle_x, surface_z)`` start level and then follow a slope of
+    ``incline_deg``; the ramp starts where the surface leaves the start height (projected
+    back along the slope) and runs on beyond the last foothold (a descent ends buried in
+    the floor, where the footholds reach it).
+    """
+    order = np.argsort(ankle_x)
+    x = np.asarray(ankle_x, np.float64)[order] + foot_centre_m
+    z = np.asarray(surface_z, np.float64)[order]
+    slope = np.tan(np.radians(incline_deg))
+    moved = np.flatnonzero(np.abs(z - z[0]) > 0.005)
+    if not len(moved) or abs(slope) < 1e-6:
+        return level()
+    first = moved[0]
+    start_x = x[first] - (z[first] - z[0]) / slope
+    length = (x[-1] - start_x) + 2.0
+    boxes = level()
+    pitch = np.arctan(slope)
+    thickness = 0.5
+    mid_x = start_x + 0.5 * length
+    top_mid = z[0] + slope * 0.5 * length  # the slab's top surface at its centre
+    boxes[0] = (mid_x, top_mid - 0.5 * thickness / np.cos(pitch),
+                0.5 * length / np.cos(pitch), 0.5 * thickness, pitch)
+    if z[0] > 0.01:  # the platform a descent starts from
+        boxes[1] = (start_x - 2.0, z[0] - 0.5 * thickness, 2.0, 0.5 * thickness, 0.0)
+    return boxes
+
+
 def make_terrain(kind: str, **kwargs) -> np.ndarray:
     """A terrain by name (:data:`TERRAINS`) with its defaults: 5 deg ramps, 16 cm stairs."""
     if kind == "level":
