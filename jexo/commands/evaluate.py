@@ -1,8 +1,11 @@
-"""``jexo evaluate --model RUN_DIR --data DIR``: metrics on held-out subjects vs the paper."""
+"""``jexo evaluate --model RUN_DIR --data DIR``: metrics on held-out subjects vs the paper, and
+the command response (each therapist override swept over its range, jexo.train.command_response).
+"""
 
 from __future__ import annotations
 
-HELP = "evaluate a trained controller on logs of unseen subjects, beside the paper's numbers"
+HELP = ("evaluate a trained controller on logs of unseen subjects, beside the paper's numbers, "
+        "and how its reference answers each therapist override")
 
 
 def add_arguments(parser) -> None:
@@ -15,24 +18,51 @@ def add_arguments(parser) -> None:
     parser.add_argument("--samples", type=int, default=64,
                         help="Monte-Carlo samples per window for the full chain (default 64)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-command-response", action="store_true",
+                        help="skip the command response (sweeps of every therapist override "
+                             "on the subjects' level walking, JSON key command_response)")
+    parser.add_argument("--command-windows", type=int, default=600,
+                        help="level-walking windows per subject stepped per commanded value "
+                             "(default 600)")
+    parser.add_argument("--command-samples", type=int, default=32,
+                        help="Monte-Carlo samples per step in the sweeps (default 32)")
 
 
 def run(args) -> int:
     import json
+    import sys
     from pathlib import Path
 
     from jexo.data.dataset import load_dataset
+    from jexo.train import command_response as cr
     from jexo.train.evaluate import evaluate, format_table
 
     dataset = load_dataset(args.data)
+    sweep = not args.no_command_response
     result = evaluate(args.model, dataset, n_samples=args.samples, max_windows=args.max_windows,
-                      seed=args.seed, plots=args.plots)
+                      seed=args.seed, plots=args.plots, command_response=sweep,
+                      segment_lengths=cr.segment_lengths_from_logs(args.data) if sweep else None,
+                      command_samples=args.command_samples, command_windows=args.command_windows,
+                      progress=_progress if sweep else None)
+    if sweep:
+        print(file=sys.stderr)
     print(f"{result['data']['windows_evaluated']} of {result['data']['windows']} windows, "
           f"subjects {', '.join(result['data']['subjects'])}")
     print(format_table(result))
+    response = result.get("command_response")
+    if response is not None:
+        print("\ncommand response (same override on both legs, level walking <= "
+              f"{response.get('settings', {}).get('max_speed_m_s', 0.7)} m/s):")
+        print(response["skipped"] if "skipped" in response else cr.format_table(response))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
         print(f"wrote {args.json}")
     for path in result.get("plots", []):
         print(f"wrote {path}")
     return 0
+
+
+def _progress(line: str) -> None:
+    import sys
+
+    print(f"\r[command response] {line:<40}", end="", file=sys.stderr, flush=True)

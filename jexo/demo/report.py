@@ -84,6 +84,7 @@ def write_report(out: Path, train: dict, eval_summary: dict, loop_summary: dict)
             lines.append(f"| {seg['name']} | {_fmt(seg['power_hip_w'])} | "
                          f"{_fmt(seg['power_knee_w'])} | {_fmt(seg['rom_hip_deg'])} | "
                          f"{_fmt(seg['rom_knee_deg'])} | {_fmt(seg.get('falls'))} |")
+    lines += command_response_section(eval_summary.get("external", {}).get("command_response"))
     figures = [*eval_summary.get("validation", {}).get("plots", []),
                *loop_summary.get("plots", [])]
     if figures:
@@ -98,6 +99,50 @@ def write_report(out: Path, train: dict, eval_summary: dict, loop_summary: dict)
                                                  "closed_loop": loop_summary},
                                                 indent=1, default=float) + "\n")
     return path
+
+
+def command_response_section(response: dict | None) -> list[str]:
+    """Markdown lines: how the reference answers each override (jexo.train.command_response)."""
+    if not response:
+        return []
+    lines = ["", "## Command response (external subjects, level walking, same override on "
+             "both legs)", ""]
+    if "skipped" in response:
+        return [*lines, f"Not measured: {response['skipped']}"]
+    lines += ["| override | hip ROM [deg] | knee ROM [deg] | hip RMS velocity [rad/s] | "
+              "knee RMS velocity [rad/s] | implied step length [cm] | implied foot lift [cm] |",
+              "|---|---|---|---|---|---|---|"]
+    for kind in ("step_length", "step_clearance", "step_velocity", "step_height",
+                 "phase_advance"):
+        s = response.get(kind)
+        if not s:
+            continue
+        lines.append(
+            f"| {kind.replace('_', ' ')} {s['change_from']:g} → {s['change_to']:g} {s['unit']} "
+            f"| {s['hip_rom_change_deg']:+.1f} | {s['knee_rom_change_deg']:+.1f} "
+            f"| {s['hip_rms_velocity_change_rad_s']:+.2f} "
+            f"| {s['knee_rms_velocity_change_rad_s']:+.2f} "
+            f"| {100 * s['implied_step_length_change_m']:+.1f} "
+            f"| {100 * s['implied_foot_lift_change_m']:+.1f} |")
+    lines.append("")
+    for kind in ("step_length", "step_clearance", "phase_advance"):
+        s = response.get(kind, {})
+        if "tracks" in s:
+            lo, hi = s["tracking_range"]
+            rising = ", ".join(f"{q} {'monotonic' if ok else 'NOT monotonic'}"
+                               for q, ok in s["monotonic"].items())
+            lines.append(f"- {kind.replace('_', ' ')}: {s['tracks']} against the command over "
+                         f"{lo:g}–{hi:g} {s['unit']}: slope {s['tracking_slope']:.2f}, largest "
+                         f"error {s['tracking_max_error']:.3g} {s['unit']}; over the whole "
+                         f"range: {rising}")
+    goals = response.get("goals", {})
+    if goals:
+        met = sum(g["met"] for g in goals.values())
+        lines.append(f"- issue 15's goals met: {met} of {len(goals)} ("
+                     + "; ".join(f"{name} {g['value']:.3g} {g['target']}"
+                                 f"{'' if g['met'] else ' MISSED'}"
+                                 for name, g in goals.items()) + ")")
+    return lines
 
 
 def _mean_sides(mae: dict, kind: str) -> float:

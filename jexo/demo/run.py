@@ -104,6 +104,7 @@ def _train(stage_dir: Path, data: Path, config: DemoConfig) -> dict:
 def _evaluate(stage_dir: Path, run_dir: Path, cohort: Path, train: dict,
               config: DemoConfig) -> dict:
     from jexo.data.dataset import load_dataset
+    from jexo.train.command_response import segment_lengths_from_logs
     from jexo.train.evaluate import evaluate
 
     results = {}
@@ -111,12 +112,17 @@ def _evaluate(stage_dir: Path, run_dir: Path, cohort: Path, train: dict,
     validation = validation.select(validation.subject_rows(train["validation_subjects"]))
     for name, data in (("validation", validation),
                        ("external", load_dataset(cohort / "external"))):
+        # The command response on the subjects never seen in training (issue 15).
+        sweep = name == "external"
         result = evaluate(run_dir, data, n_samples=config.eval_samples,
                           max_windows=config.eval_windows, seed=config.seed,
-                          plots=stage_dir / name)
+                          plots=stage_dir / name, command_response=sweep,
+                          segment_lengths=segment_lengths_from_logs(cohort / name)
+                          if sweep else None, command_windows=config.eval_windows // 5)
         (stage_dir / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
         results[name] = {k: result[k] for k in ("fem_mae", "phase_error_pct", "cpm_r2",
-                                                "calibration", "plots") if k in result}
+                                                "calibration", "plots", "command_response")
+                         if k in result}
     results["latency_ms"] = _step_latency_ms(run_dir, validation.windows[0])
     return results
 

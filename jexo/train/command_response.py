@@ -97,6 +97,7 @@ GOALS = {
 LABEL_KINDS = ("step_length", "step_clearance", "step_height", "step_velocity")
 MIN_STRIDE_S = 0.4  # reference landings closer than this to the previous one are jitter
 LEAD_BINS = 50  # gait-cycle bins of the hip profile for the lead
+PLOT_FILE = "command_response.png"
 TRUNK = CHANNELS.index("trunk")
 JOINT_ANGLES = {"hip": (0, 1), "knee": (2, 3)}  # (left, right) columns of theta_d
 

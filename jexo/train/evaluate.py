@@ -22,6 +22,10 @@ Keys of the dict :func:`evaluate` returns (dotted = nested; units in brackets):
   The FEM sigma already includes ``feature_sigma_scale`` (applied in the controller step).
 - ``paper.*``: the paper's figures (Sec. III) in the same units, for comparison.
 - ``data.{windows, windows_evaluated, subjects}``, ``settings.{n_samples, seed}``.
+- ``command_response.*`` (only with ``command_response=True``; ``jexo evaluate`` asks for
+  it): how the reference answers each therapist override on the subjects' level walking
+  (:mod:`jexo.train.command_response`; every key in docs/evaluation.md), or
+  ``command_response.skipped`` saying why it could not be measured.
 """
 
 from __future__ import annotations
@@ -120,7 +124,9 @@ def predict(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
 
 
 def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int | None = 4000,
-             seed: int = 0, plots: str | Path | None = None) -> dict[str, Any]:
+             seed: int = 0, plots: str | Path | None = None, command_response: bool = False,
+             segment_lengths: dict | None = None, command_samples: int = 32,
+             command_windows: int | None = 600, progress=None) -> dict[str, Any]:
     """Metrics of a controller on ``dataset`` (meant: subjects never seen in training).
 
     Args:
@@ -130,7 +136,14 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
         n_samples: Monte-Carlo samples per window for the full chain.
         max_windows: evaluate a random subset of this many windows (None: all).
         seed: the subset and the Monte-Carlo samples.
-        plots: directory for PNG plots (features over time, joints over the gait cycle).
+        plots: directory for PNG plots (features over time, joints over the gait cycle,
+            and the command response).
+        command_response: also sweep every override (:mod:`jexo.train.command_response`).
+        segment_lengths: subject id -> (thigh, shank) [m] for its forward kinematics
+            (``command_response.segment_lengths_from_logs``; the X2's where missing).
+        command_samples: Monte-Carlo samples per step in the sweeps.
+        command_windows: level-walking windows per subject stepped per commanded value.
+        progress: called with a line per commanded value.
     """
     params, meta = _controller(model)
     step_cfg = StepConfig(n_samples=n_samples,
@@ -152,6 +165,19 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
         Path(plots).mkdir(parents=True, exist_ok=True)
         result["plots"] = [str(plot_features_over_time(pred, data, Path(plots))),
                            str(plot_joints_over_cycle(pred, data, Path(plots)))]
+    if command_response:
+        from jexo.train import command_response as cr
+
+        try:
+            response = cr.command_response((params, meta), dataset, segment_lengths,
+                                           n_samples=command_samples, seed=seed,
+                                           max_windows_per_subject=command_windows,
+                                           progress=progress)
+        except ValueError as error:  # e.g. no slow level walking among these subjects
+            response = {"skipped": str(error)}
+        result["command_response"] = response
+        if plots is not None and "skipped" not in response:
+            result["plots"].append(str(cr.plot(response, Path(plots) / cr.PLOT_FILE)))
     return result
 
 
