@@ -1,17 +1,28 @@
 """Soak test of ``jexo serve``: stream samples at 333 Hz from the Python client for minutes.
 
-Starts ``jexo serve`` in a child process (as a lab would run it beside its control loop),
-streams a log in a loop at a fixed rate with absolute-time pacing (the stream's own clock
-stamps the samples), and reports the step latency of every sample (from the replies'
-``step_latency_s``), the client's round trips, deadline misses, lost replies and the
-server's /health counters. Not part of the test run::
+Starts ``jexo serve`` in a child process as a clinic would run it (page token, session
+recording on), streams a log in a loop at a fixed rate with absolute-time pacing (the
+stream's own clock stamps the samples), and reports, for the whole run: the controller's
+step latency of every sample (from the replies), the server's own path (from its /health
+whole-run histogram: receive -> reply sent, the controller excluded), the client's round
+trips, deadline misses, lost replies, the statuses and the recording's counters, with the
+1-minute load average sampled every 10 s. Writes ``OUT/soak.json`` and two figures,
+``OUT/soak_latency.png`` (distributions) and ``OUT/soak_timeline.png`` (per second).
 
-    python scripts/soak.py --model RUN_DIR --seconds 600 --json soak.json
-    python scripts/soak.py --small --seconds 60        # a tiny random-weight controller
+    # the paper-size model (random init of the paper preset: latency does not depend on
+    # the weights), built once with the project's API:
+    python scripts/soak.py --build-paper-model runs/paper_model
+    # the clinic soak (10 minutes, step every 7th sample = the paper's ~50 Hz):
+    python scripts/soak.py --model runs/paper_model --step-every 7 --seconds 600 \\
+        --out runs/soak_paper
+    python scripts/soak.py --small --seconds 60 --out runs/soak_small   # a tiny model
 
-Deadline: the X2 loop's 3 ms period (333 Hz). A server-side miss is a sample whose push
-(ingest + step) took longer than that; a client-side late reply is one that arrived after
-the next sample was due (the client has fallen behind its schedule).
+Deadline: ``--deadline-ms`` (default: the server's, step_every sensor periods = 21 ms at
+step 7). A server-side miss is a sample whose push (ingest + step) took longer than that
+(its reference went out older than the bound; the server answers it transparent); a
+client-side late reply is one whose round trip (sample sent -> its reference received) took
+longer than that. A lost reply is one that never came within 0.5 s. How far the client fell
+behind its 333 Hz schedule is reported too (``client_behind_schedule_ms``).
 """
 
 from __future__ import annotations
@@ -19,9 +30,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import secrets
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -39,31 +52,79 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for_health(url: str, process: subprocess.Popen, timeout_s: float = 300.0) -> dict:
+def wait_for_health(url: str, process: subprocess.Popen, timeout_s: float = 600.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if process.poll() is not None:
             raise SystemExit(f"jexo serve exited with {process.returncode} before it was up")
         try:
-            with urllib.request.urlopen(url, timeout=1) as response:
+            with urllib.request.urlopen(url, timeout=2) as response:
                 return json.load(response)
         except OSError:
             time.sleep(0.2)
     raise SystemExit(f"jexo serve did not answer {url} within {timeout_s} s")
 
 
-def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float) -> dict:
-    """Send the log's samples at ``rate_hz`` for ``seconds``; round trips and statuses."""
+def build_paper_model(out: Path) -> Path:
+    """A paper-preset controller at random init (6 x 12 bi-LSTM h=32, 6 x 8 MLP 128-64-32-16),
+    saved with the project's artefact API; channel normaliser fitted on a generated walk so
+    the inputs the nets see are unit-scale, as a trained model's are."""
+    from functools import partial
+
+    import jax
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _serve import generated_log
+
+    from jexo.data.log import read_trial
+    from jexo.data.pipeline import process_trial
+    from jexo.models import ArtefactMeta, fit_channel_normalizer, init_controller_params
+    from jexo.models.artefact import save_artefact
+    from jexo.train.config import preset
+
+    config = preset("paper")
+    init = jax.jit(partial(init_controller_params, fem_cfg=config.fem, cpm_cfg=config.cpm,
+                           members=config.members))
+    params = init(jax.random.key(0))
+    with tempfile.TemporaryDirectory() as tmp:
+        channels = process_trial(read_trial(generated_log(Path(tmp), seconds=30.0))).channels
+    params = params._replace(channel_norm=fit_channel_normalizer(channels))
+    meta = ArtefactMeta(fem=config.fem, cpm=config.cpm, members=config.members, provenance={
+        "built_by": "scripts/soak.py --build-paper-model",
+        "weights": "random init of the paper preset (untrained): for latency soaks only"})
+    save_artefact(out, params, meta)
+    print(f"wrote the paper-size model (random init, untrained) to {out}")
+    return out
+
+
+def loadavg() -> float:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except OSError:
+        return float("nan")
+
+
+def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float,
+           deadline_s: float) -> dict:
+    """Send the log's samples at ``rate_hz`` for ``warmup_s + seconds``; per-sample records."""
     from _serve import log_samples
 
     from jexo.serve.client import Client
 
     period = 1.0 / rate_hz
-    rtts, steps, statuses, lost, late = [], [], {}, 0, 0
+    n_total = int(round((seconds + warmup_s) * rate_hz))
+    step_ms = np.full(n_total, np.nan)
+    rtt_ms = np.full(n_total, np.nan)
+    age_ms = np.full(n_total, np.nan)  # reply arrival - sample due
+    status = np.full(n_total, -1, np.int16)
+    lost = 0
+    started = time.monotonic()
+    next_progress = started + 30
     with Client(address, timeout_s=0.5) as client:
         start = time.monotonic()
-        n = 0
-        for sample in log_samples(log, repeat=10**6):
+        for n, sample in enumerate(log_samples(log, repeat=10**6)):
+            if n >= n_total:
+                break
             due = start + n * period
             now = time.monotonic()
             if now < due:
@@ -73,25 +134,91 @@ def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float) 
                 reference = client.exchange(sample)
             except TimeoutError:
                 lost += 1
-            else:
-                if n * period >= warmup_s:
-                    rtts.append(client.round_trip_s)
-                    steps.append(reference.step_latency_s)
-                    late += time.monotonic() > due + period
-                statuses[reference.status_name] = statuses.get(reference.status_name, 0) + 1
-            n += 1
-            if n * period >= seconds + warmup_s:
-                break
-    return {"samples": n, "lost_replies": lost, "statuses": statuses,
-            "client_late_replies": late, "client_rtt_ms": percentiles(rtts),
-            "step_latency_ms": percentiles(steps),  # every step after warm-up, from replies
-            "step_deadline_misses": int(np.sum(np.asarray(steps) > period))}
+                continue
+            arrived = time.monotonic()
+            step_ms[n] = reference.step_latency_s * 1e3
+            rtt_ms[n] = client.round_trip_s * 1e3
+            age_ms[n] = (arrived - due) * 1e3
+            status[n] = reference.status
+            if arrived > next_progress:
+                done = (n + 1) / n_total
+                print(f"  {arrived - started:6.0f} s  {100 * done:5.1f} %  lost {lost}  "
+                      f"load {loadavg():.2f}", flush=True)
+                next_progress += 30
+    measured = slice(int(warmup_s * rate_hz), n_total)
+    return {"samples": n_total, "lost_replies": lost, "step_ms": step_ms[measured],
+            "rtt_ms": rtt_ms[measured], "age_ms": age_ms[measured],
+            "status": status[measured], "rate_hz": rate_hz, "deadline_ms": deadline_s * 1e3}
 
 
-def percentiles(seconds: list[float]) -> dict[str, float]:
-    ms = np.asarray(seconds) * 1e3
+def percentiles(ms: np.ndarray) -> dict[str, float | None]:
+    ms = ms[np.isfinite(ms)]
+    if ms.size == 0:
+        return dict.fromkeys(("p50", "p99", "p999", "max"))
     return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
             "p999": float(np.percentile(ms, 99.9)), "max": float(ms.max())}
+
+
+def per_second(values: np.ndarray, rate_hz: float, fn) -> list[float]:
+    n = int(len(values) // rate_hz)
+    out = []
+    for s in range(n):
+        chunk = values[int(s * rate_hz):int((s + 1) * rate_hz)]
+        chunk = chunk[np.isfinite(chunk)]
+        out.append(float(fn(chunk)) if chunk.size else float("nan"))
+    return out
+
+
+def plot(report: dict, client: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    deadline = client["deadline_ms"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    for ax, key, title in ((axes[0], "step_ms", "controller push (ingest + step)"),
+                           (axes[1], "rtt_ms", "client round trip")):
+        values = client[key][np.isfinite(client[key])]
+        bins = np.logspace(np.log10(max(values.min(), 1e-3)), np.log10(values.max() * 1.1), 80)
+        ax.hist(values, bins=bins, color="#1f77b4")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.axvline(deadline, color="#c9412f", label=f"deadline {deadline:.0f} ms")
+        p = percentiles(values)
+        ax.set_title(f"{title}: p50 {p['p50']:.2f}, p99 {p['p99']:.2f}, max {p['max']:.1f} ms",
+                     fontsize=10)
+        ax.set_xlabel("ms")
+        ax.legend()
+    axes[0].set_ylabel("samples")
+    fig.suptitle(f"jexo serve soak: {report['seconds']:.0f} s at {report['rate_hz']:.0f} Hz, "
+                 f"{report['model']}, step every {report['step_every']}; "
+                 f"server path p99 {report['server_path_ms']['p99_ms']:.3f} ms", fontsize=10)
+    fig.tight_layout()
+    latency_png = out / "soak_latency.png"
+    fig.savefig(latency_png, dpi=120)
+    plt.close(fig)
+
+    series = report["per_second"]
+    fig, ax = plt.subplots(figsize=(12, 3.5))
+    t = np.arange(len(series["step_max_ms"]))
+    ax.plot(t, series["step_max_ms"], lw=0.8, label="push, max per second")
+    ax.plot(t, series["step_p50_ms"], lw=0.8, label="push, median per second")
+    ax.plot(t, series["rtt_max_ms"], lw=0.8, alpha=0.6, label="round trip, max per second")
+    ax.axhline(deadline, color="#c9412f", lw=0.8, label="deadline")
+    ax.set_yscale("log")
+    ax.set_xlabel("s")
+    ax.set_ylabel("ms")
+    ax.legend(fontsize=8, ncol=4)
+    ax2 = ax.twinx()
+    load_t, load = zip(*report["loadavg"], strict=True) if report["loadavg"] else ((), ())
+    ax2.plot(load_t, load, color="k", lw=0.6, ls=":")
+    ax2.set_ylabel("1-min load (dotted)")
+    fig.tight_layout()
+    timeline_png = out / "soak_timeline.png"
+    fig.savefig(timeline_png, dpi=120)
+    plt.close(fig)
+    return [latency_png, timeline_png]
 
 
 def main() -> int:
@@ -100,57 +227,139 @@ def main() -> int:
     source.add_argument("--model", help="a trained run directory")
     source.add_argument("--small", action="store_true",
                         help="a tiny random-weight controller (the tests' size)")
+    source.add_argument("--build-paper-model", metavar="DIR",
+                        help="only build the paper-size model (random init) into DIR")
     parser.add_argument("--log", help="an X2 log to stream in a loop (default: a generated "
                         "30 s level walk at 333 Hz)")
     parser.add_argument("--seconds", type=float, default=600.0)
     parser.add_argument("--rate", type=float, default=333.0, help="samples per second")
     parser.add_argument("--warmup", type=float, default=2.0,
-                        help="seconds excluded from the client statistics (compilation)")
-    parser.add_argument("--step-every", type=int, default=1,
-                        help="passed to jexo serve: run the step every K-th sample")
-    parser.add_argument("--json", help="write the report as JSON here")
+                        help="seconds excluded from the client statistics (first steps)")
+    parser.add_argument("--step-every", type=int, default=7,
+                        help="passed to jexo serve: run the step every K-th sample (default 7)")
+    parser.add_argument("--deadline-ms", type=float, default=None,
+                        help="passed to jexo serve (default: K sensor periods)")
+    parser.add_argument("--out", default=None,
+                        help="directory for soak.json, the figures and the recorded session "
+                        "(default: a temporary one, JSON printed)")
+    parser.add_argument("--no-record", action="store_true",
+                        help="run the server without its session recording")
     args = parser.parse_args()
+    if args.build_paper_model:
+        build_paper_model(Path(args.build_paper_model))
+        return 0
 
     sys.path.insert(0, str(ROOT / "tests"))
     from _serve import generated_log, small_artefact
 
     tmp = tempfile.TemporaryDirectory()
+    out = Path(args.out) if args.out else Path(tmp.name) / "out"
+    out.mkdir(parents=True, exist_ok=True)
     model = args.model or str(small_artefact(Path(tmp.name) / "run"))
     log = Path(args.log) if args.log else generated_log(Path(tmp.name), seconds=30.0)
     port, ui_port = free_port(), free_port()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "jexo.cli", "serve", "--model", model, "--port", str(port),
-         "--ui-port", str(ui_port), "--step-every", str(args.step_every)], cwd=ROOT,
-        env=os.environ.copy())
+    token_file = Path(tmp.name) / "token"
+    token_file.write_text(secrets.token_urlsafe(32))
+    command = [sys.executable, "-m", "jexo.cli", "serve", "--model", model, "--port", str(port),
+               "--ui-port", str(ui_port), "--step-every", str(args.step_every),
+               "--token-file", str(token_file), "--sessions", str(out / "sessions"),
+               "--label", "soak"]
+    if args.deadline_ms is not None:
+        command += ["--deadline-ms", str(args.deadline_ms)]
+    if args.no_record:
+        command.append("--no-record")
+    process = subprocess.Popen(command, cwd=ROOT, env=os.environ.copy(),
+                               stdout=subprocess.DEVNULL)
+    load_samples: list[tuple[float, float]] = []
+    stop_sampling = threading.Event()
     try:
         health_url = f"http://127.0.0.1:{ui_port}/health"
-        wait_for_health(health_url, process)
-        client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup)
+        before = wait_for_health(health_url, process)
+        deadline_s = before["deadline_s"]
+        started = time.monotonic()
+
+        def sample_load():
+            while not stop_sampling.is_set():
+                load_samples.append((time.monotonic() - started, loadavg()))
+                stop_sampling.wait(10)
+
+        threading.Thread(target=sample_load, daemon=True).start()
+        print(f"soak: {args.seconds:.0f} s at {args.rate:.0f} Hz, step every "
+              f"{args.step_every}, deadline {deadline_s * 1e3:.1f} ms, load {loadavg():.2f}",
+              flush=True)
+        client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup,
+                        deadline_s)
         server = wait_for_health(health_url, process)
     finally:
+        stop_sampling.set()
         process.terminate()
-        process.wait(timeout=30)
-    report = {"seconds": args.seconds, "rate_hz": args.rate, "model": args.model or "small",
-              "step_every": args.step_every,
-              "server": {k: server[k] for k in ("messages_in", "messages_out", "drops",
-                                                "fallbacks", "samples_handled",
-                                                "controller_steps", "deadline_misses",
-                                                "step_latency")},
-              "client": client, "server_exit_code": process.returncode}
+        process.wait(timeout=60)
+    from jexo.serve.protocol import STATUS_NAMES
+
+    codes, counts = np.unique(client["status"][client["status"] >= 0], return_counts=True)
+    measured = int(np.isfinite(client["step_ms"]).sum())
+    misses_client = int(np.sum(client["rtt_ms"] > client["deadline_ms"]))
+    whole = server["whole_run"]
+    report = {
+        "seconds": args.seconds, "rate_hz": args.rate, "warmup_s": args.warmup,
+        "model": args.model or "small", "step_every": args.step_every,
+        "deadline_ms": deadline_s * 1e3,
+        "samples_sent": client["samples"], "lost_replies": client["lost_replies"],
+        "measured_samples": measured,
+        "step_latency_ms": percentiles(client["step_ms"]),
+        "client_rtt_ms": percentiles(client["rtt_ms"]),
+        "client_behind_schedule_ms": percentiles(client["age_ms"]),  # reply - sample due
+        "deadline_misses": {
+            "server_whole_run": server["deadline_misses"],
+            "server_whole_run_fraction": server["deadline_misses"] / max(
+                server["samples_handled"], 1),
+            "after_warmup": int(np.sum(client["step_ms"] > client["deadline_ms"])),
+            "after_warmup_fraction": float(np.mean(client["step_ms"][np.isfinite(
+                client["step_ms"])] > client["deadline_ms"])) if measured else None,
+            "client_late_replies": misses_client},
+        "worst_case_ms": {"push": whole["step_latency"]["max_ms"],
+                          "round_trip": percentiles(client["rtt_ms"])["max"],
+                          "server_path": whole["server_path_latency"]["max_ms"]},
+        "server_path_ms": whole["server_path_latency"],
+        "server_step_whole_run_ms": whole["step_latency"],
+        "statuses": {STATUS_NAMES.get(int(c), "other"): int(k)
+                     for c, k in zip(codes, counts, strict=True)},
+        "server": {k: server[k] for k in ("messages_in", "messages_out", "drops", "fallbacks",
+                                          "samples_handled", "controller_steps",
+                                          "deadline_misses", "recording")},
+        "loadavg": load_samples, "loadavg_end": loadavg(),
+        "server_exit_code": process.returncode,
+        "machine": {"cpus": os.cpu_count(), "platform": sys.platform},
+        "per_second": {"step_max_ms": per_second(client["step_ms"], args.rate, np.max),
+                       "step_p50_ms": per_second(client["step_ms"], args.rate, np.median),
+                       "rtt_max_ms": per_second(client["rtt_ms"], args.rate, np.max)},
+    }
+    try:
+        import jax
+
+        report["machine"]["jax"] = jax.__version__
+    except ImportError:
+        pass
+    json_path = out / "soak.json"
+    json_path.write_text(json.dumps(report, indent=1) + "\n")
+    figures = plot(report, client, out)
+    s, r, sp = report["step_latency_ms"], report["client_rtt_ms"], report["server_path_ms"]
+    dm = report["deadline_misses"]
     print(f"{args.seconds:.0f} s at {args.rate:.0f} Hz: {client['samples']} samples, "
           f"{client['lost_replies']} replies lost")
-    for label, key in (("server step latency", "step_latency_ms"),
-                       ("client round trip  ", "client_rtt_ms")):
-        p = client[key]
-        print(f"{label}  p50 {p['p50']:.3f} ms  p99 {p['p99']:.3f} ms  "
-              f"p99.9 {p['p999']:.3f} ms  max {p['max']:.3f} ms")
-    print(f"deadline misses (> {server['deadline_s'] * 1e3:.1f} ms): server "
-          f"{server['deadline_misses']} of {server['samples_handled']} samples (whole run, "
-          f"warm-up included), {client['step_deadline_misses']} after warm-up; client late "
-          f"replies {client['client_late_replies']}")
-    print(f"statuses {client['statuses']};  server exit code {process.returncode}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+    print(f"push (ingest + step)  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  p99.9 "
+          f"{s['p999']:.3f}  max {s['max']:.3f} ms")
+    print(f"client round trip     p50 {r['p50']:.3f}  p99 {r['p99']:.3f}  p99.9 "
+          f"{r['p999']:.3f}  max {r['max']:.3f} ms")
+    print(f"server's own path     p50 {sp['p50_ms']:.4f}  p99 {sp['p99_ms']:.4f}  p99.9 "
+          f"{sp['p999_ms']:.4f}  max {sp['max_ms']:.3f} ms (whole run, {sp['count']} replies)")
+    print(f"deadline misses (> {deadline_s * 1e3:.1f} ms): server {dm['server_whole_run']} of "
+          f"{server['samples_handled']} ({100 * dm['server_whole_run_fraction']:.3f} %, whole "
+          f"run); after warm-up {dm['after_warmup']}; client late replies "
+          f"{dm['client_late_replies']}")
+    print(f"statuses {report['statuses']}; recording {server['recording']}; load at end "
+          f"{report['loadavg_end']:.2f}; server exit code {process.returncode}")
+    print(f"wrote {json_path}, {', '.join(str(f) for f in figures)}")
     return 0
 
 

@@ -1,9 +1,11 @@
 """The therapist's page in a real browser (Debian's headless Chromium through Playwright).
 
-A server runs on a small random-weight controller and a UDP client streams a generated
-333 Hz log into it at ~333 Hz; the page must show changing features, and moving a slider must change
-the references that UDP client receives. The test never downloads a browser: it skips
-when /usr/bin/chromium is missing (scripts/screenshot_page.py makes docs/therapist_page.png).
+A server runs on a small random-weight controller, with a page token, and a UDP client
+streams a generated 333 Hz log into it at ~333 Hz; the browser logs in with the token (the
+URL jexo serve prints, or the login form), the page must show changing features, and moving
+a slider must change the references that UDP client receives (through the ramp). The test
+never downloads a browser: it skips when /usr/bin/chromium is missing
+(scripts/screenshot_page.py makes docs/therapist_page.png).
 """
 
 import json
@@ -18,7 +20,11 @@ from _serve import generated_log, log_samples, small_artefact
 
 from jexo.names import FEATURES
 from jexo.serve.client import Client
+from jexo.serve.ramp import RAMP_RATES, CommandRamp
 from jexo.serve.server import JexoServer, load_realtime
+
+TOKEN = "browser-test-token-0123456789"
+FAST_RAMP = CommandRamp({kind: 0.5 for kind in RAMP_RATES}, 20.0)  # ~1 s ramps in the test
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu",
@@ -65,7 +71,7 @@ class Feeder:
 @pytest.fixture(scope="module")
 def live_server(tmp_path_factory):
     controller = load_realtime(small_artefact(tmp_path_factory.mktemp("run")), deadline_s=5.0)
-    server = JexoServer(controller)
+    server = JexoServer(controller, token=TOKEN, ramp=FAST_RAMP)
     server.start()
     feeder = Feeder(server.udp_address, generated_log(tmp_path_factory.mktemp("log")))
     feeder.thread.start()
@@ -85,14 +91,35 @@ def page(live_server):
         page = browser.new_page(viewport={"width": 1500, "height": 780})
         errors = []
         page.on("pageerror", lambda err: errors.append(str(err)))
-        page.goto(server.url)
-        yield page
+        page.goto(server.login_url)  # the URL jexo serve prints: token -> cookie -> page
+        assert page.url == server.url  # the token left the address bar
+        yield page, browser
         browser.close()
         assert not errors, errors
 
 
+def test_page_without_the_token_asks_for_it_and_the_form_logs_in(page, live_server):
+    server, _ = live_server
+    _, browser = page
+    fresh = browser.new_context().new_page()  # no cookie
+    fresh.goto(server.url)
+    assert "needs its token" in fresh.inner_text("body")
+    assert fresh.query_selector("#overrides") is None
+    fresh.fill("#token", "not-the-token-0123456789")
+    fresh.click("button[type=submit]")
+    fresh.wait_for_function("document.querySelector('#error').innerText === 'wrong token'")
+    fresh.fill("#token", TOKEN)
+    fresh.click("button[type=submit]")
+    fresh.wait_for_selector("#slider-step_length_l")
+    fresh.wait_for_function("window.jexo.frames > 2")  # its websocket is streaming
+    assert fresh.get_attribute("#slider-step_length_l", "min") == "10"  # COMMAND_RANGES
+    assert fresh.get_attribute("#slider-step_length_l", "max") == "70"
+    fresh.context.close()
+
+
 def test_page_shows_changing_features(page, live_server):
     _, feeder = live_server
+    page, _ = page
     feeder.wait_for(lambda r: r.status_name == "ok")
     page.wait_for_function("window.jexo.frames > 5 && window.jexo.state.status === 'ok'")
     readouts = set()
@@ -110,6 +137,7 @@ def test_page_shows_changing_features(page, live_server):
 
 def test_slider_changes_the_references_the_udp_client_receives(page, live_server):
     server, feeder = live_server
+    page, _ = page
     index = FEATURES.index("step_length_l")
     target = np.float32(0.34)  # the step computes in float32: the override arrives exactly
     assert feeder.wait_for(lambda r: r.status_name == "ok").mu_f[index] != target
@@ -117,7 +145,9 @@ def test_slider_changes_the_references_the_udp_client_receives(page, live_server
     page.fill("#slider-step_length_l", "34")  # clinical units: cm
     feeder.wait_for(lambda r: r.mu_f[index] == target)
     assert page.is_checked("#on-step_length_l")
-    changes = json.load(urllib.request.urlopen(f"{server.url}api/changes", timeout=5))
+    request = urllib.request.Request(f"{server.url}api/changes",
+                                     headers={"Authorization": f"Bearer {TOKEN}"})
+    changes = json.load(urllib.request.urlopen(request, timeout=5))
     last = changes[-1]
     assert last["action"] == "override" and last["feature"] == "step_length_l"
     assert last["value"] == pytest.approx(0.34) and abs(last["time_unix_s"] - time.time()) < 30
@@ -125,10 +155,10 @@ def test_slider_changes_the_references_the_udp_client_receives(page, live_server
 
     page.fill("#phase-advance", "10")
     page.wait_for_function("document.querySelector('#changes').innerText.includes('phase')")
-    assert server.session.command.phase_advance == 10.0
-    assert server.session.command.overrides == {"step_length_l": pytest.approx(0.34)}
+    assert server.session.command["phase_advance"] == 10.0
+    assert server.session.command["overrides"] == {"step_length_l": pytest.approx(0.34)}
 
     page.click("#reset")
     feeder.wait_for(lambda r: r.mu_f[index] != target)
     page.wait_for_function("!document.querySelector('#on-step_length_l').checked")
-    assert server.session.command.overrides == {} and server.session.command.phase_advance == 0
+    assert server.session.command == {"overrides": {}, "phase_advance": 0.0}
