@@ -103,7 +103,7 @@ def test_page_without_the_token_asks_for_it_and_the_form_logs_in(page, live_serv
     _, browser = page
     fresh = browser.new_context().new_page()  # no cookie
     fresh.goto(server.url)
-    assert "needs its token" in fresh.inner_text("body")
+    assert "needs its token" in fresh.inner_text("body").lower()
     assert fresh.query_selector("#overrides") is None
     fresh.fill("#token", "not-the-token-0123456789")
     fresh.click("button[type=submit]")
