@@ -8,22 +8,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from numpy_reference import bilstm, fem_ensemble
+from numpy_reference import bilstm, cpm_head, fem_ensemble, float64
 
 from jexo.models import cpu_kernels, fused
 from jexo.models.cpm import CPMConfig
 from jexo.models.ensemble import (
     cpm_ensemble_apply,
     cpm_ensemble_init,
+    ensemble_head,
     fem_ensemble_apply,
     fem_ensemble_init,
 )
 from jexo.models.fem import FEMConfig
 
 ATOL = 3e-5  # float32: different summation orders and the kernels' own exp/tanh
+# "fast" (bf16 storage of the FEM dense kernel; CPM on AMX with bf16 operands), against
+# float64: measured 1.4e-4 (FEM, h=32) and 4.6e-3 (CPM, Glorot weights, N(0, 1) inputs).
+FAST_FEM_ATOL = 1e-3
+FAST_CPM_ATOL = 1e-2
 
 needs_compiler = pytest.mark.skipif(shutil.which("g++") is None, reason="no C++ compiler")
 IMPLS = ["xla", pytest.param("kernel", marks=needs_compiler)]
+FAST = pytest.param("fast", marks=needs_compiler)
 
 
 def _fem(hidden: int, members: int = 2, heads: int = 3):
@@ -136,3 +142,88 @@ def test_kernel_mlp_equals_float64_numpy():
 def test_unknown_impl_is_refused():
     with pytest.raises(ValueError, match="impl must be one of"):
         fused.ensemble_fns("fastest")
+
+
+@needs_compiler
+@pytest.mark.parametrize("hidden", [8, 32])
+def test_fast_fem_equals_float64_numpy_within_bf16_tolerance(hidden):
+    params, cfg = _fem(hidden)
+    fem_fn, _ = _fns("fast")
+    want = fem_ensemble(params, _window())
+    got = np.asarray(jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg))
+    np.testing.assert_allclose(got, want, atol=FAST_FEM_ATOL)
+    assert np.abs(got - want).max() > 0  # the bf16 path really ran (f32 would be ~1e-7)
+    # Weights converted once (prepare_params' layout) give the same numbers as in-graph.
+    bf16 = {**params, "dense": {**params["dense"],
+                                "w": params["dense"]["w"].astype(jnp.bfloat16)}}
+    again = np.asarray(jax.jit(fem_fn, static_argnums=2)(bf16, _window(), cfg))
+    np.testing.assert_array_equal(again, got)
+    windows = _window(2, (3, 30, 15))  # vmap: all windows x heads in one kernel call
+    batched = jax.jit(jax.vmap(lambda w: fem_fn(params, w, cfg)))(windows)
+    for b in range(3):
+        np.testing.assert_allclose(batched[b], fem_ensemble(params, windows[b]),
+                                   atol=FAST_FEM_ATOL)
+
+
+@needs_compiler
+@pytest.mark.parametrize("n", [1, 13, 300])  # a partial 16-row block; several 256-row items
+def test_fast_cpm_equals_float64_numpy_within_bf16_tolerance(n):
+    params = cpm_ensemble_init(jax.random.PRNGKey(n), CPMConfig(), members=2, heads=3)
+    feats = jax.random.normal(jax.random.PRNGKey(8), (n, 12))
+    _, cpm_fn = _fns("fast")
+    got = np.asarray(jax.jit(cpm_fn)(params, feats))
+    want = np.stack([np.stack([cpm_head(ensemble_head(params, m, o), np.asarray(feats))
+                               for o in range(3)]) for m in range(2)])
+    assert got.shape == (2, 3, n)
+    np.testing.assert_allclose(got, want, atol=FAST_CPM_ATOL)
+    batched = jax.jit(jax.vmap(lambda f: cpm_fn(params, f)))(jnp.stack([feats, -feats]))
+    np.testing.assert_allclose(batched[0], got, atol=1e-6)
+
+
+@needs_compiler
+def test_fast_mlp_odd_widths_equals_float64_numpy():
+    rng = np.random.default_rng(4)
+    sizes = (12, 40, 17, 3)  # widths that are no multiple of 16, a last layer wider than 1
+    layers = [(rng.normal(0, 1 / np.sqrt(a), (2, a, b)).astype(np.float32),  # Glorot-like
+               rng.normal(0, 0.1, (2, b)).astype(np.float32))
+              for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+    x = rng.normal(0, 1, (1, 21, 12)).astype(np.float32)
+    got = np.asarray(cpu_kernels.mlp_bf16(jnp.asarray(x), layers))
+    for g in range(2):
+        h = x[0].astype(np.float64)
+        for k, (w, b) in enumerate(layers):
+            h = h @ w[g] + b[g]
+            h = np.tanh(h) if k == len(layers) - 1 else np.maximum(h, 0.0)
+        np.testing.assert_allclose(got[g], h, atol=FAST_CPM_ATOL)
+
+
+def _conv_fem_float64(params, window, dilations):
+    """Float64 loops: valid dilated convolutions, ReLU, time-major flatten, dense, tanh."""
+    p = float64(params)
+    out = []
+    for m in range(p["out"]["b"].shape[0]):
+        h = np.asarray(window, np.float64)
+        for i, d in enumerate(dilations):
+            w, b = p[f"conv_{i}"]["w"][m], p[f"conv_{i}"]["b"][m]
+            length = h.shape[0] - (w.shape[0] - 1) * d
+            h = np.maximum(np.stack([
+                b + sum(h[t + j * d] @ w[j] for j in range(w.shape[0])) for t in range(length)
+            ]), 0.0)
+        h = np.maximum(h.reshape(-1) @ p["dense"]["w"][m] + p["dense"]["b"][m], 0.0)
+        out.append(np.tanh(h @ p["out"]["w"][m] + p["out"]["b"][m]))
+    return np.stack(out)
+
+
+@needs_compiler
+@pytest.mark.parametrize("impl", ["kernel", "fast"])
+def test_conv_fem_kernel_equals_float64_numpy(impl):
+    cfg = FEMConfig(arch="conv", conv_widths=(16, 24), conv_dilations=(1, 3), dense=20)
+    params = fem_ensemble_init(jax.random.PRNGKey(9), cfg, 3, 12)
+    fem_fn, _ = _fns(impl)
+    got = np.asarray(jax.jit(fem_fn, static_argnums=2)(params, _window(3), cfg))
+    assert got.shape == (3, 12)
+    np.testing.assert_allclose(got, _conv_fem_float64(params, _window(3), (1, 3)), atol=ATOL)
+    windows = _window(4, (4, 30, 15))
+    batched = jax.jit(jax.vmap(lambda w: fem_fn(params, w, cfg)))(windows)
+    want = jax.vmap(lambda w: fem_ensemble_apply(params, w, cfg))(windows)
+    np.testing.assert_allclose(batched, want, atol=ATOL)

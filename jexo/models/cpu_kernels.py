@@ -22,12 +22,14 @@ import tempfile
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 SOURCE = pathlib.Path(__file__).with_name("fused_cpu.cc")
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fPIC", "-shared",
          "-std=c++17")
-TARGETS = {"jexo_bilstm": "JexoBiLstm", "jexo_mlp": "JexoMlp"}
+TARGETS = {"jexo_bilstm": "JexoBiLstm", "jexo_mlp": "JexoMlp", "jexo_fem": "JexoFem",
+           "jexo_mlp_bf16": "JexoMlpBf16", "jexo_conv_fem": "JexoConvFem"}
 
 
 def _cpu_signature() -> str:
@@ -81,6 +83,12 @@ def kernels_available() -> bool:
     return _load() is not None
 
 
+def amx_available() -> bool:
+    """Whether the ``"fast"`` CPM kernel runs on AMX here (else it falls back to f32)."""
+    lib = _load()
+    return bool(lib is not None and lib.jexo_has_amx())
+
+
 def _require() -> None:
     if _load() is None:
         raise RuntimeError(
@@ -112,3 +120,51 @@ def mlp(x: Array, layers: list[tuple[Array, Array]]) -> Array:
     flat = [a for pair in layers for a in pair]
     return jax.ffi.ffi_call("jexo_mlp", out, vmap_method="sequential")(
         x.astype(jnp.float32), *flat)
+
+
+def fem(x: Array, lstm1: dict, lstm2: dict, dense: dict, out: dict) -> Array:
+    """The whole paper FEM head of G nets in one call: windows x (B, T, C) -> (B, G, O).
+
+    ``lstm1``/``lstm2``: ``w_in`` (G, 2, I, 4H), ``w_rec`` (G, 2, H, 4H), ``b`` (G, 2, 4H);
+    ``dense``: ``w`` (G, T * 2H, D) in float32 or bfloat16 (bf16 storage, f32 accumulation),
+    ``b`` (G, D); ``out``: ``w`` (G, D, O), ``b`` (G, O). One work item = one head on one
+    window, every layer of it back to back while its weights sit in L1/L2.
+    """
+    _require()
+    heads, _, o = out["w"].shape
+    w_dense = dense["w"]
+    if w_dense.dtype not in (jnp.float32, jnp.bfloat16):
+        w_dense = w_dense.astype(jnp.float32)
+    shape = jax.ShapeDtypeStruct((x.shape[0], heads, o), jnp.float32)
+    return jax.ffi.ffi_call("jexo_fem", shape, vmap_method="sequential")(
+        x.astype(jnp.float32), lstm1["w_in"], lstm1["w_rec"], lstm1["b"], lstm2["w_in"],
+        lstm2["w_rec"], lstm2["b"], w_dense, dense["b"], out["w"], out["b"])
+
+
+def mlp_bf16(x: Array, layers: list[tuple[Array, Array]]) -> Array:
+    """:func:`mlp` with bf16 operands and f32 accumulation on AMX (f32 where there is none).
+
+    All layers but the last run on AMX tiles (weights rounded to bf16 per call, activations
+    rounded to bf16 between layers); the last (N -> 1) runs in f32.
+    """
+    _require()
+    heads, _, width = layers[-1][0].shape
+    out = jax.ShapeDtypeStruct((heads, x.shape[1], width), jnp.float32)
+    flat = [a.astype(jnp.float32) for pair in layers for a in pair]
+    return jax.ffi.ffi_call("jexo_mlp_bf16", out, vmap_method="sequential")(
+        x.astype(jnp.float32), *flat)
+
+
+def conv_fem(x: Array, params: dict, dilations: tuple[int, ...]) -> Array:
+    """The conv FEM (``jexo.models.fem_conv``) of M members: windows x (B, T, C) -> (B, M, F).
+
+    ``params``: ``conv_i`` {w (M, K, I, O), b (M, O)} for each dilation, ``dense`` and ``out``
+    {w (M, in, out), b (M, out)}. One work item = one member's net on one window.
+    """
+    _require()
+    members, features = params["out"]["b"].shape
+    names = [f"conv_{i}" for i in range(len(dilations))] + ["dense", "out"]
+    flat = [params[n][k].astype(jnp.float32) for n in names for k in ("w", "b")]
+    shape = jax.ShapeDtypeStruct((x.shape[0], members, features), jnp.float32)
+    return jax.ffi.ffi_call("jexo_conv_fem", shape, vmap_method="sequential")(
+        x.astype(jnp.float32), *flat, dilations=np.asarray(dilations, np.int64))

@@ -4,19 +4,27 @@ Same params, same signatures, same numbers (float32 tolerance) as ``fem_ensemble
 ``cpm_ensemble_apply``; only the loop order and the layout of the work change:
 
 - ``"kernel"`` (CPU): the C++ kernels of ``fused_cpu.cc`` (``jexo.models.cpu_kernels``).
-  One work item is one net run start to end with its weights in L1/L2, instead of XLA's
-  one-step-of-all-144-LSTMs order that streams 2.4 MB per recurrent step.
+  One work item is one FEM head (both bi-LSTM layers, dense, out) run start to end with its
+  weights in L1/L2, instead of XLA's one-step-of-all-144-LSTMs order that streams 2.4 MB
+  per recurrent step; the whole FEM is ONE kernel call, the CPM another. float32 throughout.
+- ``"fast"`` (CPU): ``"kernel"`` with reduced-precision storage/arithmetic where it pays:
+  the FEM dense layer after the flatten (80 % of the FEM's weight bytes) read as bf16
+  (:func:`prepare_params` converts it once; f32 accumulation), the CPM MLPs on AMX tiles
+  (bf16 operands, f32 accumulation; f32 where the CPU has no AMX). Error against float64:
+  ``tests/test_fused.py`` and benchmarks/RESULTS.md.
 - ``"xla"`` (any backend, the GPU path): all 144 layer-1 input projections as ONE GEMM
   (every head sees the same window), the recurrence as one batched matmul per step over a
   (nets, H, 4H) weight stack with a configurable ``unroll``, all CPM first layers as one GEMM.
 - ``"reference"``: ``jexo.models.ensemble`` itself (vmap of the single-net heads).
-- ``"auto"``: ``"kernel"`` on a CPU backend where it builds, else ``"xla"``.
+- ``"auto"``: ``"kernel"`` on a CPU backend where it builds, else ``"xla"`` (never
+  ``"fast"``: reduced precision is opted into).
 
 Batches: with ``"xla"``, ``vmap`` of the single-window FEM (as ``jax.vmap(step)`` does) is
 routed by a ``custom_vmap`` rule to :func:`fem_ensemble_apply_batch`, whose layout keeps the
 batch inside each matmul (recurrence = one (nets, B, H) x (nets, H, 4H) GEMM per step)
 instead of transposing inside every scan step; the CPM batches through einsum batching.
-With ``"kernel"`` the FEM runs window by window and the CPM takes all B x N rows in one call.
+With ``"kernel"``/``"fast"`` all B windows x G heads go through one FEM call and the CPM
+takes all B x N rows in one call.
 """
 
 from __future__ import annotations
@@ -32,7 +40,8 @@ from jexo.models import cpu_kernels, ensemble
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig, CPMParams
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig, FEMParams
 
-IMPLS = ("reference", "xla", "kernel", "auto")
+IMPLS = ("reference", "xla", "kernel", "fast", "auto")
+KERNEL_IMPLS = ("kernel", "fast")  # the C++ CPU kernels
 
 
 # ---- shared pieces ---------------------------------------------------------------------
@@ -111,41 +120,41 @@ def cpm_ensemble_apply_xla(params: CPMParams, features: Array,
     return h[..., 0].reshape(members, outputs, -1)
 
 
-# ---- "kernel": the C++ CPU kernels -----------------------------------------------------
-def _fem_kernel(params: FEMParams, window: Array) -> Array:
+# ---- "kernel" / "fast": the C++ CPU kernels -------------------------------------------
+def _fem_kernel(params: FEMParams, windows: Array, fast: bool) -> Array:
+    """All heads on windows (B, T, C) -> (B, members, features) in one kernel call."""
     members, features = params["out"]["b"].shape[:2]
     p = jax.tree_util.tree_map(_merge_heads, params)
-    y1 = cpu_kernels.bilstm(window[None], p["lstm1"]["w_in"], p["lstm1"]["w_rec"],
-                            p["lstm1"]["b"])
-    y2 = cpu_kernels.bilstm(y1, p["lstm2"]["w_in"], p["lstm2"]["w_rec"], p["lstm2"]["b"])
-    flat = y2.reshape(y2.shape[0], 1, -1)  # (G, 1, T * 2H), Keras time-major flatten
-    out = cpu_kernels.mlp(flat, [(p["dense"]["w"], p["dense"]["b"]),
-                                 (p["out"]["w"], p["out"]["b"])])
-    return out.reshape(members, features)
+    if fast and p["dense"]["w"].dtype != jnp.bfloat16:  # prepare_params does this once
+        p["dense"] = {**p["dense"], "w": p["dense"]["w"].astype(jnp.bfloat16)}
+    out = cpu_kernels.fem(windows, p["lstm1"], p["lstm2"], p["dense"], p["out"])  # (B, G, 1)
+    return out.reshape(windows.shape[0], members, features)
 
 
-def _cpm_kernel(params: CPMParams, features: Array) -> Array:
+def _cpm_kernel(params: CPMParams, features: Array, fast: bool = False) -> Array:
     members, outputs = params["out"]["b"].shape[:2]
-    out = cpu_kernels.mlp(features[None], _cpm_layers(params))  # (G, N, 1)
+    mlp = cpu_kernels.mlp_bf16 if fast else cpu_kernels.mlp
+    out = mlp(features[None], _cpm_layers(params))  # (G, N, 1)
     return out[..., 0].reshape(members, outputs, -1)
 
 
-@jax.custom_batching.custom_vmap
-def _cpm_kernel_batchable(params: CPMParams, features: Array) -> Array:
-    return _cpm_kernel(params, features)
+@functools.cache
+def _cpm_batchable(fast: bool) -> Callable[[CPMParams, Array], Array]:
+    fn = jax.custom_batching.custom_vmap(functools.partial(_cpm_kernel, fast=fast))
 
+    @fn.def_vmap
+    def _rule(axis_size, in_batched, params, features):
+        params_batched, features_batched = in_batched
+        if any(jax.tree_util.tree_leaves(params_batched)) or not features_batched:
+            return jax.vmap(functools.partial(_cpm_kernel, fast=fast), in_axes=(
+                jax.tree_util.tree_map(lambda b: 0 if b else None, params_batched),
+                0 if features_batched else None))(params, features), True
+        # B batches of N samples are one batch of B * N rows for every net: one kernel call.
+        batch, n = features.shape[:2]
+        out = _cpm_kernel(params, features.reshape(batch * n, -1), fast)  # (M, O, B * N)
+        return jnp.moveaxis(out.reshape(*out.shape[:2], batch, n), 2, 0), True
 
-@_cpm_kernel_batchable.def_vmap
-def _cpm_kernel_rule(axis_size, in_batched, params, features):
-    params_batched, features_batched = in_batched
-    if any(jax.tree_util.tree_leaves(params_batched)) or not features_batched:
-        return jax.vmap(_cpm_kernel, in_axes=(
-            jax.tree_util.tree_map(lambda b: 0 if b else None, params_batched),
-            0 if features_batched else None))(params, features), True
-    # B batches of N samples are one batch of B * N rows for every net: one kernel call.
-    batch, n = features.shape[:2]
-    out = _cpm_kernel(params, features.reshape(batch * n, -1))  # (M, O, B * N)
-    return jnp.moveaxis(out.reshape(*out.shape[:2], batch, n), 2, 0), True
+    return fn
 
 
 def cpm_ensemble_apply_kernel(params: CPMParams, features: Array,
@@ -155,15 +164,36 @@ def cpm_ensemble_apply_kernel(params: CPMParams, features: Array,
     Under ``vmap`` over feature batches (B, N, 12) the B * N rows go through one call.
     """
     del cfg
-    return _cpm_kernel_batchable(params, features)
+    return _cpm_batchable(False)(params, features)
+
+
+def cpm_ensemble_apply_fast(params: CPMParams, features: Array,
+                            cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
+    """:func:`cpm_ensemble_apply_kernel` on AMX: bf16 operands, f32 accumulation."""
+    del cfg
+    return _cpm_batchable(True)(params, features)
+
+
+def prepare_params(params, impl: str):
+    """``params`` (``ControllerParams``) laid out for ``impl``: once, outside the step.
+
+    For ``"fast"`` the FEM dense kernels become bfloat16 (half the bytes every step reads);
+    every other impl gets ``params`` back unchanged. Any impl accepts the result (the others
+    widen the bf16 weights to float32), so this changes speed, never which code runs.
+    """
+    fem = params.fem
+    if resolve_impl(impl) != "fast" or "dense" not in fem or "lstm1" not in fem:
+        return params
+    dense = {**fem["dense"], "w": jnp.asarray(fem["dense"]["w"], jnp.bfloat16)}
+    return params._replace(fem={**fem, "dense": dense})
 
 
 # ---- single-window FEM with a vmap rule that switches to the batched layout ------------
 @functools.cache
 def _fem_single(kind: str, unroll: int) -> Callable[[FEMParams, Array], Array]:
     def single(params, window):
-        if kind == "kernel":
-            return _fem_kernel(params, window)
+        if kind in KERNEL_IMPLS:
+            return _fem_kernel(params, window[None], kind == "fast")[0]
         return _fem_batch(params, window[None], unroll)[0]
 
     fn = jax.custom_batching.custom_vmap(single)
@@ -171,29 +201,75 @@ def _fem_single(kind: str, unroll: int) -> Callable[[FEMParams, Array], Array]:
     @fn.def_vmap
     def _rule(axis_size, in_batched, params, window):
         params_batched, window_batched = in_batched
-        # vmap over params, or the kernel (per window it beats XLA's batched GEMMs on CPU:
-        # measured 7 vs 35 ms a window at B=64): one window at a time.
-        if kind == "kernel" or any(jax.tree_util.tree_leaves(params_batched)):
+        if any(jax.tree_util.tree_leaves(params_batched)):  # vmap over params: one by one
             return jax.vmap(single, in_axes=(
                 jax.tree_util.tree_map(lambda b: 0 if b else None, params_batched),
                 0 if window_batched else None))(params, window), True
         if not window_batched:
             window = jnp.broadcast_to(window, (axis_size, *window.shape))
+        if kind in KERNEL_IMPLS:  # all (window, head) items in one kernel call
+            return _fem_kernel(params, window, kind == "fast"), True
         return _fem_batch(params, window, unroll), True
+
+    return fn
+
+
+def _is_conv(params: FEMParams) -> bool:
+    """The conv FEM design (``jexo.models.fem_conv``: one net per member, 12 outputs)."""
+    return "conv_0" in params
+
+
+@functools.cache
+def _conv_single(dilations: tuple[int, ...]) -> Callable[[FEMParams, Array], Array]:
+    """The conv FEM by the C++ kernel; under vmap over windows, all of them in one call."""
+    def single(params, window):
+        return cpu_kernels.conv_fem(window[None], params, dilations)[0]
+
+    fn = jax.custom_batching.custom_vmap(single)
+
+    @fn.def_vmap
+    def _rule(axis_size, in_batched, params, window):
+        params_batched, window_batched = in_batched
+        if any(jax.tree_util.tree_leaves(params_batched)):
+            return jax.vmap(single, in_axes=(
+                jax.tree_util.tree_map(lambda b: 0 if b else None, params_batched),
+                0 if window_batched else None))(params, window), True
+        if not window_batched:
+            window = jnp.broadcast_to(window, (axis_size, *window.shape))
+        return cpu_kernels.conv_fem(window, params, dilations), True
 
     return fn
 
 
 def fem_ensemble_apply_xla(params: FEMParams, window: Array,
                            cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
-    """All FEM heads on one normalised window (T, C) -> (members, features), XLA layout."""
+    """All FEM heads on one normalised window (T, C) -> (members, features), XLA layout.
+
+    The conv design is already a few dense GEMMs per member: ``jexo.models.ensemble``'s.
+    """
+    if _is_conv(params):
+        return ensemble.fem_ensemble_apply(params, window, cfg)
     return _fem_single("xla", cfg.unroll)(params, window)
 
 
 def fem_ensemble_apply_kernel(params: FEMParams, window: Array,
                               cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
-    """All FEM heads on one normalised window (T, C) -> (members, features), C++ kernel."""
-    return _fem_single("kernel", cfg.unroll)(params, window)
+    """All FEM heads on one normalised window (T, C) -> (members, features), C++ kernel.
+
+    Either design: the paper's 72 bi-LSTM heads or the conv net per member.
+    """
+    if _is_conv(params):
+        return _conv_single(tuple(cfg.conv_dilations))(params, window)
+    return _fem_single("kernel", 1)(params, window)
+
+
+def fem_ensemble_apply_fast(params: FEMParams, window: Array,
+                            cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
+    """:func:`fem_ensemble_apply_kernel` with the bi-LSTM dense layer's weights read as bf16
+    (the conv design's 3 MB of weights stay float32: they fit the two L2 caches)."""
+    if _is_conv(params):
+        return _conv_single(tuple(cfg.conv_dilations))(params, window)
+    return _fem_single("fast", 1)(params, window)
 
 
 # ---- dispatch --------------------------------------------------------------------------
@@ -218,4 +294,6 @@ def ensemble_fns(impl: str = "auto"):
         return ensemble.fem_ensemble_apply, ensemble.cpm_ensemble_apply
     if impl == "kernel":
         return fem_ensemble_apply_kernel, cpm_ensemble_apply_kernel
+    if impl == "fast":
+        return fem_ensemble_apply_fast, cpm_ensemble_apply_fast
     return fem_ensemble_apply_xla, cpm_ensemble_apply_xla

@@ -15,6 +15,8 @@
 //                -> y (G, N, out_last); ReLU after hidden layers, tanh after the last.
 #include <immintrin.h>
 #include <sched.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -23,6 +25,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
+#include <cstring>
 #include <functional>
 #include <memory>
 #include <mutex>
@@ -429,7 +432,463 @@ ffi::Error MlpImpl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers,
   return ffi::Error::Success();
 }
 
+// ---- bf16 storage and AMX (the "fast" impl) ----------------------------------------------
+// The FEM dense layer after the flatten is 80 % of the FEM's weight bytes and is read once
+// per call (a memory-bound matvec): storing it in bf16 halves the stream; each weight is
+// widened to f32 in registers and accumulated in f32. The CPM MLPs are GEMMs of N rows: with
+// AMX (16x16 f32 tiles of bf16 x bf16 products, f32 accumulation) their arithmetic becomes
+// cheap next to the bias/ReLU epilogue.
+inline uint16_t ToBf16(float f) {  // round to nearest even, as _mm512_cvtne2ps_pbh
+  uint32_t u;
+  std::memcpy(&u, &f, 4);
+  u += 0x7FFFu + ((u >> 16) & 1u);
+  return static_cast<uint16_t>(u >> 16);
+}
+
+inline float FromBf16(uint16_t h) {
+  const uint32_t u = static_cast<uint32_t>(h) << 16;
+  float f;
+  std::memcpy(&f, &u, 4);
+  return f;
+}
+
+#ifdef __AVX512F__
+inline __m512 LoadBf16(__mmask16 m, const uint16_t* p) {
+  const __m256i h = _mm256_maskz_loadu_epi16(m, p);
+  return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(h), 16));
+}
+#endif
+
+// c = act(bias + a @ w) for one row with w (K, N) stored as bf16, f32 accumulation.
+void GemvRowBf16(const float* a, const uint16_t* w, const float* bias, int64_t k_dim,
+                 int64_t n_dim, float* c, int act) {
+#ifdef __AVX512F__
+  for (int64_t j0 = 0; j0 < n_dim; j0 += 64) {
+    __mmask16 m[4];
+    __m512 acc[2][4];
+    for (int v = 0; v < 4; ++v) {
+      const int64_t left = n_dim - j0 - 16 * v;
+      m[v] = left >= 16 ? 0xFFFF : (left <= 0 ? 0 : static_cast<__mmask16>((1u << left) - 1));
+      acc[0][v] = _mm512_maskz_loadu_ps(m[v], bias + j0 + 16 * v);
+      acc[1][v] = _mm512_setzero_ps();
+    }
+    int64_t k = 0;
+    for (; k + 2 <= k_dim; k += 2)
+      for (int s = 0; s < 2; ++s) {
+        const __m512 av = _mm512_set1_ps(a[k + s]);
+        const uint16_t* wr = w + (k + s) * n_dim + j0;
+        for (int v = 0; v < 4; ++v)
+          acc[s][v] = _mm512_fmadd_ps(av, LoadBf16(m[v], wr + 16 * v), acc[s][v]);
+      }
+    for (; k < k_dim; ++k) {
+      const __m512 av = _mm512_set1_ps(a[k]);
+      for (int v = 0; v < 4; ++v)
+        acc[0][v] = _mm512_fmadd_ps(av, LoadBf16(m[v], w + k * n_dim + j0 + 16 * v), acc[0][v]);
+    }
+    for (int v = 0; v < 4; ++v) {
+      __m512 r = _mm512_add_ps(acc[0][v], acc[1][v]);
+      if (act == kRelu) r = _mm512_max_ps(r, _mm512_setzero_ps());
+      if (act == kTanh) r = TanhV(r);
+      _mm512_mask_storeu_ps(c + j0 + 16 * v, m[v], r);
+    }
+  }
+#else
+  for (int64_t j = 0; j < n_dim; ++j) {
+    float s = bias[j];
+    for (int64_t k = 0; k < k_dim; ++k) s += a[k] * FromBf16(w[k * n_dim + j]);
+    c[j] = act == kRelu ? std::max(s, 0.0f) : (act == kTanh ? std::tanh(s) : s);
+  }
+#endif
+}
+
+void Gemv(const float* a, const float* w, const float* bias, int64_t k_dim, int64_t n_dim,
+          float* c, int act) {
+#ifdef __AVX512F__
+  GemvRow(a, w, bias, k_dim, n_dim, c, act);
+#else
+  GemmTile<1>(a, k_dim, w, bias, k_dim, n_dim, c, n_dim, act);
+#endif
+}
+
+// One bidirectional layer of head g on one sequence x (T, I): y (T, 2H). proj: 2 T 4H scratch.
+void BiLstmHead(const float* x, int64_t steps, int64_t in, const float* w_in,
+                const float* w_rec, const float* b, int64_t g, int64_t hidden, float* proj,
+                float* y) {
+  const int64_t g4 = 4 * hidden;
+  for (int64_t d = 0; d < 2; ++d)
+    Gemm(x, in, steps, w_in + (2 * g + d) * in * g4, b + (2 * g + d) * g4, in, g4,
+         proj + d * steps * g4, g4, kNone);
+  RunRecurrence(proj, w_rec + 2 * g * hidden * g4, steps, y, 2 * hidden, hidden);
+}
+
+// The whole paper FEM head in one work item: bi-LSTM -> bi-LSTM -> flatten -> dense ReLU ->
+// dense tanh. x (B, T, C) windows; weights as jexo_bilstm/jexo_mlp with G heads; the dense
+// kernel (G, T 2H, D) in f32 or bf16 -> y (B, G, O). Items are (head, window) pairs.
+ffi::Error FemImpl(ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w_in1,
+                   ffi::Buffer<ffi::F32> w_rec1, ffi::Buffer<ffi::F32> b1,
+                   ffi::Buffer<ffi::F32> w_in2, ffi::Buffer<ffi::F32> w_rec2,
+                   ffi::Buffer<ffi::F32> b2, ffi::AnyBuffer w_dense,
+                   ffi::Buffer<ffi::F32> b_dense, ffi::Buffer<ffi::F32> w_out,
+                   ffi::Buffer<ffi::F32> b_out, ffi::ResultBuffer<ffi::F32> y) {
+  const auto xd = x.dimensions();
+  const auto r1 = w_rec1.dimensions();
+  const auto dd = w_dense.dimensions();
+  const auto od = w_out.dimensions();
+  if (xd.size() != 3 || r1.size() != 4 || dd.size() != 3 || od.size() != 3 ||
+      w_in1.dimensions().size() != 4 || w_in2.dimensions().size() != 4)
+    return ffi::Error::InvalidArgument("jexo_fem: bad ranks");
+  const int64_t batch = xd[0], steps = xd[1], in = xd[2];
+  const int64_t heads = r1[0], hidden = r1[2], g4 = 4 * hidden;
+  const int64_t flat = dd[1], dense = dd[2], outs = od[2];
+  if (w_in1.dimensions()[2] != in || w_in2.dimensions()[2] != 2 * hidden ||
+      flat != steps * 2 * hidden || dd[0] != heads || od[0] != heads || od[1] != dense)
+    return ffi::Error::InvalidArgument("jexo_fem: inconsistent shapes");
+  const bool bf16 = w_dense.element_type() == ffi::DataType::BF16;
+  if (!bf16 && w_dense.element_type() != ffi::DataType::F32)
+    return ffi::Error::InvalidArgument("jexo_fem: dense kernel must be float32 or bfloat16");
+  const float* xp = x.typed_data();
+  float* yp = y->typed_data();
+  ParallelFor(heads * batch, [&](int64_t item) {
+    const int64_t g = item / batch, bi = item % batch;
+    thread_local std::vector<float> buf;
+    buf.resize(2 * steps * g4 + 2 * steps * 2 * hidden + dense);
+    float* proj = buf.data();
+    float* y1 = proj + 2 * steps * g4;
+    float* y2 = y1 + steps * 2 * hidden;
+    float* hid = y2 + steps * 2 * hidden;
+    BiLstmHead(xp + bi * steps * in, steps, in, w_in1.typed_data(), w_rec1.typed_data(),
+               b1.typed_data(), g, hidden, proj, y1);
+    BiLstmHead(y1, steps, 2 * hidden, w_in2.typed_data(), w_rec2.typed_data(),
+               b2.typed_data(), g, hidden, proj, y2);
+    const float* bd = b_dense.typed_data() + g * dense;
+    if (bf16)
+      GemvRowBf16(y2, static_cast<const uint16_t*>(w_dense.untyped_data()) + g * flat * dense,
+                  bd, flat, dense, hid, kRelu);
+    else
+      Gemv(y2, static_cast<const float*>(w_dense.untyped_data()) + g * flat * dense, bd, flat,
+           dense, hid, kRelu);
+    Gemv(hid, w_out.typed_data() + g * dense * outs, b_out.typed_data() + g * outs, dense, outs,
+         yp + (bi * heads + g) * outs, kTanh);
+  });
+  return ffi::Error::Success();
+}
+
+#if defined(__AMX_TILE__) && defined(__AMX_BF16__) && defined(__AVX512BF16__)
+#define JEXO_AMX 1
+#endif
+
+// AMX needs the kernel's permission for the tile data state, once per process.
+bool AmxReady() {
+#ifdef JEXO_AMX
+  static const bool ok = syscall(SYS_arch_prctl, 0x1023 /* ARCH_REQ_XCOMP_PERM */,
+                                 18 /* XFEATURE_XTILEDATA */) == 0;
+  return ok;
+#else
+  return false;
+#endif
+}
+
+#ifdef JEXO_AMX
+struct TileConfig {
+  uint8_t palette = 1, start_row = 0;
+  uint8_t reserved[14] = {};
+  uint16_t colsb[16] = {};
+  uint8_t rows[16] = {};
+};
+
+inline int64_t RoundUp(int64_t v, int64_t m) { return (v + m - 1) / m * m; }
+
+// w (K, N) f32 -> VNNI bf16 (Kp / 2, Np, 2), zero padded: Kp = K up to 32, Np = N up to 16.
+void PackVnni(const float* w, int64_t k_dim, int64_t n_dim, uint16_t* out) {
+  const int64_t kp = RoundUp(k_dim, 32), np = RoundUp(n_dim, 16);
+  alignas(64) static const uint16_t kIdx[32] = {0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21,
+                                                6, 22, 7, 23, 8, 24, 9, 25, 10, 26, 11, 27,
+                                                12, 28, 13, 29, 14, 30, 15, 31};
+  const __m512i idx = _mm512_load_si512(kIdx);
+  for (int64_t k = 0; k < kp; k += 2)
+    for (int64_t j = 0; j < np; j += 16) {
+      const int64_t left = n_dim - j;
+      const __mmask16 m = left >= 16 ? 0xFFFF : static_cast<__mmask16>((1u << left) - 1);
+      const __m512 r0 = k < k_dim ? _mm512_maskz_loadu_ps(m, w + k * n_dim + j)
+                                  : _mm512_setzero_ps();
+      const __m512 r1 = k + 1 < k_dim ? _mm512_maskz_loadu_ps(m, w + (k + 1) * n_dim + j)
+                                      : _mm512_setzero_ps();
+      const __m512i both = (__m512i)_mm512_cvtne2ps_pbh(r1, r0);  // words: row k, row k+1
+      _mm512_storeu_si512(out + (k / 2) * np * 2 + j * 2, _mm512_permutexvar_epi16(idx, both));
+    }
+}
+
+// CNT C tiles (16 x 16 f32 each, tiles 0..CNT-1) of one 16-row block: A (16, Kp) bf16 in
+// tile 4, B tiles in 5; then stored to c (row stride ldc floats).
+template <int CNT>
+void AmxBlock(const uint16_t* a, int64_t kp, const uint16_t* bp, int64_t np, float* c,
+              int64_t ldc) {
+  // B tiles rotate over 5, 6, 7: reloading one tile register would wait for the product
+  // that still reads it.
+  _tile_zero(0);
+  if constexpr (CNT > 1) _tile_zero(1);
+  if constexpr (CNT > 2) _tile_zero(2);
+  if constexpr (CNT > 3) _tile_zero(3);
+  const int64_t ldb = np * 4;  // bytes per packed row (Np columns x 2 bf16)
+  for (int64_t k = 0; k < kp; k += 32) {
+    _tile_loadd(4, a + k, kp * 2);
+    const uint16_t* b = bp + (k / 2) * np * 2;
+    _tile_loadd(5, b, ldb);
+    if constexpr (CNT > 1) _tile_loadd(6, b + 32, ldb);
+    if constexpr (CNT > 2) _tile_loadd(7, b + 64, ldb);
+    _tile_dpbf16ps(0, 4, 5);
+    if constexpr (CNT > 1) _tile_dpbf16ps(1, 4, 6);
+    if constexpr (CNT > 2) _tile_dpbf16ps(2, 4, 7);
+    if constexpr (CNT > 3) {
+      _tile_loadd(5, b + 96, ldb);
+      _tile_dpbf16ps(3, 4, 5);
+    }
+  }
+  _tile_stored(0, c, ldc * 4);
+  if constexpr (CNT > 1) _tile_stored(1, c + 16, ldc * 4);
+  if constexpr (CNT > 2) _tile_stored(2, c + 32, ldc * 4);
+  if constexpr (CNT > 3) _tile_stored(3, c + 48, ldc * 4);
+}
+
+// f32 rows (16, n) + bias, ReLU -> bf16 rows (16, Kp_next) zero padded, and f32 rows (16, np).
+void Epilogue(float* c, int64_t np, int64_t n_dim, const float* bias, uint16_t* a_next,
+              int64_t kp_next) {
+  for (int r = 0; r < 16; ++r) {
+    float* cr = c + r * np;
+    for (int64_t j = 0; j < kp_next; j += 32) {
+      __m512 v[2];
+      for (int s = 0; s < 2; ++s) {
+        const int64_t left = n_dim - j - 16 * s;
+        const __mmask16 m =
+            left >= 16 ? 0xFFFF : (left <= 0 ? 0 : static_cast<__mmask16>((1u << left) - 1));
+        v[s] = _mm512_maskz_add_ps(m, _mm512_maskz_loadu_ps(m, cr + j + 16 * s),
+                                   _mm512_maskz_loadu_ps(m, bias + j + 16 * s));
+        v[s] = _mm512_max_ps(v[s], _mm512_setzero_ps());
+        if (j + 16 * s < np) _mm512_storeu_ps(cr + j + 16 * s, v[s]);
+      }
+      _mm512_storeu_si512(a_next + r * kp_next + j, (__m512i)_mm512_cvtne2ps_pbh(v[1], v[0]));
+    }
+  }
+}
+
+// All layers but the last on AMX (bf16 operands, f32 accumulation), the last in f32.
+void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int64_t>& widths,
+                const std::vector<const float*>& ws, const std::vector<const float*>& bs,
+                int64_t g, float* y) {
+  const int64_t layers = static_cast<int64_t>(ws.size());
+  thread_local std::vector<uint16_t> packed, abuf;
+  thread_local std::vector<float> cbuf, out16;
+  std::vector<int64_t> offsets(layers, 0);
+  int64_t total = 0, widest = 32;
+  for (int64_t l = 0; l + 1 < layers; ++l) {
+    offsets[l] = total;
+    total += RoundUp(widths[l], 32) * RoundUp(widths[l + 1], 16);
+    widest = std::max({widest, RoundUp(widths[l], 32), RoundUp(widths[l + 1], 32)});
+  }
+  packed.resize(total);
+  abuf.resize(2 * 16 * widest);
+  cbuf.resize(16 * widest);
+  out16.resize(16 * widths[layers]);
+  for (int64_t l = 0; l + 1 < layers; ++l)
+    PackVnni(ws[l] + g * widths[l] * widths[l + 1], widths[l], widths[l + 1],
+             packed.data() + offsets[l]);
+  TileConfig cfg;
+  for (int t = 0; t < 8; ++t) cfg.rows[t] = 16, cfg.colsb[t] = 64;
+  _tile_loadconfig(&cfg);
+  const int64_t out = widths[layers];
+  for (int64_t r0 = 0; r0 < rows; r0 += 16) {
+    const int64_t n = std::min<int64_t>(16, rows - r0);
+    uint16_t* a = abuf.data();
+    const int64_t kp0 = RoundUp(in, 32);
+    for (int64_t r = 0; r < 16; ++r)
+      for (int64_t j = 0; j < kp0; j += 32) {
+        __m512 v[2];
+        for (int s = 0; s < 2; ++s) {
+          const int64_t left = r < n ? in - j - 16 * s : 0;
+          const __mmask16 m =
+              left >= 16 ? 0xFFFF : (left <= 0 ? 0 : static_cast<__mmask16>((1u << left) - 1));
+          v[s] = _mm512_maskz_loadu_ps(m, x + (r0 + r) * in + j + 16 * s);
+        }
+        _mm512_storeu_si512(a + r * kp0 + j, (__m512i)_mm512_cvtne2ps_pbh(v[1], v[0]));
+      }
+    for (int64_t l = 0; l + 1 < layers; ++l) {
+      const int64_t kp = RoundUp(widths[l], 32), np = RoundUp(widths[l + 1], 16);
+      const uint16_t* bp = packed.data() + offsets[l];
+      for (int64_t t = 0; t < np / 16; t += 4) {
+        const int64_t cnt = std::min<int64_t>(4, np / 16 - t);
+        const uint16_t* b = bp + t * 32;
+        float* c = cbuf.data() + t * 16;
+        if (cnt == 4) AmxBlock<4>(a, kp, b, np, c, np);
+        else if (cnt == 3) AmxBlock<3>(a, kp, b, np, c, np);
+        else if (cnt == 2) AmxBlock<2>(a, kp, b, np, c, np);
+        else AmxBlock<1>(a, kp, b, np, c, np);
+      }
+      uint16_t* a_next = abuf.data() + ((l + 1) % 2) * 16 * widest;
+      Epilogue(cbuf.data(), np, widths[l + 1], bs[l] + g * widths[l + 1], a_next,
+               RoundUp(widths[l + 1], 32));
+      a = a_next;
+    }
+    // Last layer in f32 on the last hidden layer's f32 rows (cbuf, row stride np).
+    const int64_t k_last = widths[layers - 1];
+    const float* w_last = ws[layers - 1] + g * k_last * out;
+    if (out == 1 && k_last <= 16) {  // the usual 16 -> 1: one vector of 16 row results
+      const __mmask16 m = static_cast<__mmask16>((1u << k_last) - 1);
+      const __m512 wv = _mm512_maskz_loadu_ps(m, w_last);
+      alignas(64) float dots[16];
+      for (int r = 0; r < 16; ++r)
+        dots[r] = _mm512_reduce_add_ps(_mm512_maskz_mul_ps(m, _mm512_loadu_ps(
+            cbuf.data() + r * 16), wv));
+      const __m512 v = TanhV(_mm512_add_ps(_mm512_load_ps(dots),
+                                           _mm512_set1_ps(bs[layers - 1][g])));
+      _mm512_mask_storeu_ps(y + r0, static_cast<__mmask16>((1u << n) - 1), v);
+    } else {
+      Gemm(cbuf.data(), RoundUp(k_last, 16), 16, w_last, bs[layers - 1] + g * out, k_last, out,
+           out16.data(), out, kTanh);
+      std::memcpy(y + r0 * out, out16.data(), n * out * sizeof(float));
+    }
+  }
+  _tile_release();
+}
+#endif
+
+// jexo_mlp with the "fast" numerics: AMX bf16 where the CPU has it, else the f32 kernel.
+ffi::Error MlpBf16Impl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers,
+                       ffi::ResultBuffer<ffi::F32> y) {
+#ifdef JEXO_AMX
+  if (AmxReady() && layers.size() >= 4) {
+    const auto xd = x.dimensions();
+    if (xd.size() != 3 || layers.size() % 2 != 0)
+      return ffi::Error::InvalidArgument("jexo_mlp_bf16: want x (Gx, N, I) and (w, b) pairs");
+    const int64_t gx = xd[0], rows = xd[1], in = xd[2];
+    std::vector<const float*> ws, bs;
+    std::vector<int64_t> widths = {in};
+    int64_t heads = -1;
+    for (size_t l = 0; l < layers.size(); l += 2) {
+      auto w = layers.get<ffi::Buffer<ffi::F32>>(l);
+      auto bb = layers.get<ffi::Buffer<ffi::F32>>(l + 1);
+      if (!w.has_value() || !bb.has_value())
+        return ffi::Error::InvalidArgument("jexo_mlp_bf16: weights must be float32");
+      const auto wd = w->dimensions();
+      if (wd.size() != 3 || wd[1] != widths.back() || (heads >= 0 && wd[0] != heads))
+        return ffi::Error::InvalidArgument("jexo_mlp_bf16: layer shapes do not chain");
+      heads = wd[0];
+      widths.push_back(wd[2]);
+      ws.push_back(w->typed_data());
+      bs.push_back(bb->typed_data());
+    }
+    if (gx != 1 && gx != heads)
+      return ffi::Error::InvalidArgument("jexo_mlp_bf16: bad x heads");
+    const int64_t out = widths.back();
+    const float* xp = x.typed_data();
+    float* yp = y->typed_data();
+    constexpr int64_t kChunk = 256;  // rows per work item: one weight packing per chunk
+    const int64_t chunks = (rows + kChunk - 1) / kChunk;
+    ParallelFor(heads * chunks, [&](int64_t item) {
+      const int64_t g = item / chunks;
+      const int64_t r0 = (item % chunks) * kChunk;
+      const int64_t n = std::min(kChunk, rows - r0);
+      MlpRowsAmx(xp + (gx == 1 ? 0 : g * rows * in) + r0 * in, n, in, widths, ws, bs, g,
+                 yp + (g * rows + r0) * out);
+    });
+    return ffi::Error::Success();
+  }
+#endif
+  return MlpImpl(x, layers, y);
+}
+
+// The conv FEM (jexo/models/fem_conv.py), one member's net on one window per work item:
+// L valid dilated convolutions (ReLU) -> time-major flatten -> dense ReLU -> dense tanh.
+// x (B, T, C); then per layer w (M, K, I, O), b (M, O); dense w (M, T_out O_last, D), b;
+// out w (M, D, F), b (M, F) -> y (B, M, F). Dilations: the int64 attribute array.
+ffi::Error ConvFemImpl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs args,
+                       ffi::ResultBuffer<ffi::F32> y, ffi::Span<const int64_t> dilations) {
+  const auto xd = x.dimensions();
+  const int64_t n_conv = static_cast<int64_t>(dilations.size());
+  if (xd.size() != 3 || static_cast<int64_t>(args.size()) != 2 * n_conv + 4 || n_conv < 1)
+    return ffi::Error::InvalidArgument("jexo_conv_fem: want x (B, T, C), 2 L + 4 weights");
+  const int64_t batch = xd[0], steps = xd[1], channels = xd[2];
+  std::vector<const float*> ws, bs;
+  std::vector<int64_t> kernel, ins, outs, lengths = {steps};
+  int64_t members = -1, widest = channels;
+  for (int64_t l = 0; l < n_conv + 2; ++l) {
+    auto w = args.get<ffi::Buffer<ffi::F32>>(2 * l);
+    auto b = args.get<ffi::Buffer<ffi::F32>>(2 * l + 1);
+    if (!w.has_value() || !b.has_value())
+      return ffi::Error::InvalidArgument("jexo_conv_fem: weights must be float32");
+    const auto wd = w->dimensions();
+    const bool conv = l < n_conv;
+    if (wd.size() != (conv ? 4u : 3u) || (members >= 0 && wd[0] != members))
+      return ffi::Error::InvalidArgument("jexo_conv_fem: bad weight ranks");
+    members = wd[0];
+    kernel.push_back(conv ? wd[1] : 1);
+    ins.push_back(conv ? wd[2] : wd[1]);
+    outs.push_back(conv ? wd[3] : wd[2]);
+    ws.push_back(w->typed_data());
+    bs.push_back(b->typed_data());
+    if (conv) {
+      const int64_t len = lengths.back() - (kernel.back() - 1) * dilations[l];
+      if (len < 1 || ins.back() != (l == 0 ? channels : outs[l - 1]))
+        return ffi::Error::InvalidArgument("jexo_conv_fem: convolutions do not chain");
+      lengths.push_back(len);
+    }
+    widest = std::max({widest, outs.back(), kernel.back() * ins.back()});
+  }
+  if (ins[n_conv] != lengths.back() * outs[n_conv - 1] || ins[n_conv + 1] != outs[n_conv])
+    return ffi::Error::InvalidArgument("jexo_conv_fem: dense layers do not chain");
+  const int64_t features = outs.back();
+  const float* xp = x.typed_data();
+  float* yp = y->typed_data();
+  ParallelFor(members * batch, [&](int64_t item) {
+    const int64_t m = item / batch, bi = item % batch;
+    thread_local std::vector<float> taps, act[2];
+    taps.resize(steps * widest);
+    act[0].resize(steps * widest);
+    act[1].resize(steps * widest);
+    const float* cur = xp + bi * steps * channels;
+    for (int64_t l = 0; l < n_conv; ++l) {
+      const int64_t k = kernel[l], in = ins[l], len = lengths[l + 1], d = dilations[l];
+      for (int64_t t = 0; t < len; ++t)  // row t: x[t], x[t + d], ... (tap-major, as w)
+        for (int64_t j = 0; j < k; ++j)
+          std::memcpy(taps.data() + (t * k + j) * in, cur + (t + j * d) * in,
+                      in * sizeof(float));
+      float* dst = act[l % 2].data();
+      Gemm(taps.data(), k * in, len, ws[l] + m * k * in * outs[l], bs[l] + m * outs[l], k * in,
+           outs[l], dst, outs[l], kRelu);
+      cur = dst;
+    }
+    float* hid = act[n_conv % 2].data();
+    Gemv(cur, ws[n_conv] + m * ins[n_conv] * outs[n_conv], bs[n_conv] + m * outs[n_conv],
+         ins[n_conv], outs[n_conv], hid, kRelu);
+    Gemv(hid, ws[n_conv + 1] + m * ins[n_conv + 1] * features, bs[n_conv + 1] + m * features,
+         ins[n_conv + 1], features, yp + (bi * members + m) * features, kTanh);
+  });
+  return ffi::Error::Success();
+}
+
 }  // namespace
+
+extern "C" int jexo_has_amx() { return AmxReady() ? 1 : 0; }
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoFem, FemImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Ret<ffi::Buffer<ffi::F32>>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoMlpBf16, MlpBf16Impl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .RemainingArgs()
+                                  .Ret<ffi::Buffer<ffi::F32>>());
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoBiLstm, BiLstmImpl,
                               ffi::Ffi::Bind()
@@ -444,3 +903,10 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoMlp, MlpImpl,
                                   .Arg<ffi::Buffer<ffi::F32>>()
                                   .RemainingArgs()
                                   .Ret<ffi::Buffer<ffi::F32>>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoConvFem, ConvFemImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .RemainingArgs()
+                                  .Ret<ffi::Buffer<ffi::F32>>()
+                                  .Attr<ffi::Span<const int64_t>>("dilations"));
