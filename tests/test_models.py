@@ -207,3 +207,105 @@ def test_flop_counts_agree_with_xla_cost_analysis():
     cpm_p = cpm_init(jax.random.PRNGKey(0), CPMConfig())
     xla_cpm = xla_flops(lambda p, x: cpm_apply(p, x), cpm_p, jnp.ones(len(FEATURES)))
     assert cpm_head_cost(CPMConfig()).flops == pytest.approx(xla_cpm, rel=0.02)
+
+
+# --- the default design: one temporal-convolution net per member, 12 outputs ------------
+SMALL_CONV = FEMConfig(arch="conv", conv_widths=(5, 6, 4), conv_kernel=3,
+                       conv_dilations=(1, 2, 3), dense=7)
+
+
+def conv_net_float64(params, window, cfg):
+    """Plain loops in float64: y[t, o] = b[o] + sum_j sum_i x[t + j d, i] w[j, i, o]."""
+    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
+    h = np.asarray(window, np.float64)
+    for layer, d in enumerate(cfg.conv_dilations):
+        w, b = p[f"conv_{layer}"]["w"], p[f"conv_{layer}"]["b"]
+        k = w.shape[0]
+        out = np.zeros((h.shape[0] - (k - 1) * d, w.shape[2]))
+        for t in range(out.shape[0]):
+            for j in range(k):
+                out[t] += h[t + j * d] @ w[j]
+        h = np.maximum(out + b, 0.0)
+    flat = h.reshape(-1)  # time-major: all channels of t = 0 first
+    hid = np.maximum(flat @ p["dense"]["w"] + p["dense"]["b"], 0.0)
+    return np.tanh(hid @ p["out"]["w"] + p["out"]["b"])
+
+
+def test_conv_fem_matches_float64_numpy_for_every_member():
+    params = fem_ensemble_init(jax.random.PRNGKey(4), SMALL_CONV, 3)
+    assert params["out"]["b"].shape == (3, len(FEATURES))  # leaves: (member, ...)
+    window = random_window(5, SMALL_CONV)
+    got = np.asarray(jax.jit(fem_ensemble_apply, static_argnums=2)(params, window, SMALL_CONV))
+    assert got.shape == (3, len(FEATURES))
+    want = np.stack([conv_net_float64(ensemble_head_member(params, m), window, SMALL_CONV)
+                     for m in range(3)])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def ensemble_head_member(params, m):
+    return jax.tree_util.tree_map(lambda a: a[m], params)
+
+
+def test_conv_fem_training_noise_only_when_asked_and_config_checks():
+    params = fem_ensemble_init(jax.random.PRNGKey(4), SMALL_CONV, 2)
+    window = random_window(6, SMALL_CONV)
+    clean = fem_ensemble_apply(params, window, SMALL_CONV)
+    noisy = fem_ensemble_apply(params, window, SMALL_CONV, key=jax.random.key(0), train=True)
+    assert 0 < float(jnp.abs(noisy - clean).max()) < 0.1
+    assert not np.allclose(noisy[0], noisy[1])  # the members would be the same net otherwise
+    with pytest.raises(ValueError, match="need more than"):
+        fem_ensemble_init(jax.random.PRNGKey(0), FEMConfig(arch="conv", conv_kernel=9,
+                                                           conv_dilations=(2, 2, 2)), 1)
+    with pytest.raises(ValueError, match="arch"):
+        FEMConfig(arch="transformer")
+    # JSON turns tuples into lists; the config must stay a hashable jit static argument.
+    assert hash(FEMConfig(arch="conv", conv_widths=[8, 8], conv_dilations=[1, 2]))
+
+
+def test_batched_paper_layout_equals_per_net_vmap_with_gradients():
+    from jexo.models.fem_batched import fem_members_apply
+
+    params = fem_ensemble_init(jax.random.PRNGKey(7), SMALL_FEM, 2, 3)
+    x = jax.random.normal(jax.random.PRNGKey(8), (2, 4, WINDOW_LENGTH, len(CHANNELS)))
+    y = jax.random.uniform(jax.random.PRNGKey(9), (2, 3, 4), minval=-0.5, maxval=0.5)
+
+    def per_net(p):  # member m's heads on member m's own batch, net by net
+        out = jnp.stack([jax.vmap(lambda w, m=m: fem_ensemble_apply(p, w, SMALL_FEM)[m])(x[m])
+                         for m in range(2)])  # (M, B, F)
+        return jnp.swapaxes(out, 1, 2)
+
+    np.testing.assert_allclose(fem_members_apply(params, x), per_net(params), atol=2e-6)
+    loss = lambda f: lambda p: jnp.sum((f(p) - y) ** 2)  # noqa: E731
+    g_batched = jax.grad(loss(lambda p: fem_members_apply(p, x)))(params)
+    g_ref = jax.grad(loss(per_net))(params)
+    for a, b in zip(jax.tree.leaves(g_batched), jax.tree.leaves(g_ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_paper_preset_builds_steps_and_round_trips_like_the_default(tmp_path):
+    from jexo.models.artefact import (
+        ArtefactMeta,
+        init_controller_params,
+        load_artefact,
+        save_artefact,
+    )
+    from jexo.propagate.command import Command
+    from jexo.propagate.step import StepConfig, step
+    from jexo.train.config import preset
+
+    window = random_window(3)
+    for name in ("paper", "default"):
+        cfg = preset(name)
+        params = init_controller_params(jax.random.PRNGKey(0), cfg.fem, SMALL_CPM, 2)
+        refs = [step(params, window, Command().arrays(), jax.random.key(0),
+                     config=StepConfig(impl=impl, fem=cfg.fem, cpm=SMALL_CPM, n_samples=8))
+                for impl in ("reference", "auto")]
+        for a, b in zip(refs[0], refs[1], strict=True):
+            assert np.all(np.isfinite(a))
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+        meta = ArtefactMeta(fem=cfg.fem, cpm=SMALL_CPM, members=2)
+        save_artefact(tmp_path / name, params, meta)
+        restored, restored_meta = load_artefact(tmp_path / name)
+        assert restored_meta.fem == cfg.fem
+        for a, b in zip(jax.tree.leaves(restored), jax.tree.leaves(params), strict=True):
+            np.testing.assert_array_equal(a, b)

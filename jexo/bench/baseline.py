@@ -43,12 +43,18 @@ def _keras():
     return tf_keras
 
 
-def build_fem(h: int, dense: int, fem_head: dict | None = None):
-    """Keras FEM of jexo's architecture, batch 1 (a fixed shape TFLite's LSTM fusion needs)."""
+def build_fem(h: int, dense: int, fem_head: dict | None = None, batch_size: int | None = 1,
+              noise_std: float | None = None):
+    """Keras FEM of jexo's architecture, batch 1 (a fixed shape TFLite's LSTM fusion needs).
+
+    ``batch_size=None`` and ``noise_std`` (the paper's GaussianNoise, active in training
+    only) give the training model (``benchmarks/train_throughput.py``).
+    """
     keras = _keras()
     layers = keras.layers
-    inp = keras.Input((WINDOW_LENGTH, len(CHANNELS)), batch_size=1)
-    x = layers.Bidirectional(layers.LSTM(h, return_sequences=True))(inp)
+    inp = keras.Input((WINDOW_LENGTH, len(CHANNELS)), batch_size=batch_size)
+    x = inp if noise_std is None else layers.GaussianNoise(noise_std)(inp)
+    x = layers.Bidirectional(layers.LSTM(h, return_sequences=True))(x)
     x = layers.Bidirectional(layers.LSTM(h, return_sequences=True))(x)
     x = layers.Flatten()(x)
     x = layers.Dense(dense, activation="relu")(x)

@@ -8,12 +8,19 @@ REPORT_FILE = "train_report.json"
 LOG_FILE = "train_log.jsonl"
 
 
+PRESET_NAMES = ("default", "paper", "cpu", "tiny")  # jexo.train.config.PRESETS (no jax here)
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--data", required=True, help="directory of X2 logs (CSV + JSON)")
     parser.add_argument("--out", required=True, help="run directory for the artefact and report")
-    parser.add_argument("--config", default="cpu", choices=("paper", "cpu", "tiny"),
-                        help="training preset (default: cpu; paper = full size, for a GPU)")
+    parser.add_argument("--config", default="default", choices=PRESET_NAMES,
+                        help="training preset: default (temporal-conv FEM, one net per member, "
+                             "converges on 2 CPU cores), paper (the paper's 72 bi-LSTMs, full "
+                             "size), cpu (the paper's design, toy size), tiny (tests)")
     parser.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    parser.add_argument("--max-epochs", type=int, default=None,
+                        help="cap the preset's FEM and CPM epochs (early stopping still applies)")
     parser.add_argument("--force", action="store_true",
                         help="replace an existing artefact in RUN_DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -33,7 +40,13 @@ def run(args) -> int:
     out = Path(args.out)
     if (out / ARTEFACT_DIR / CURRENT_FILE).exists() and not args.force:
         raise JexoError(f"{out} already holds a trained controller; pass --force to replace it")
+    import dataclasses
+
     config = preset(args.config, **({} if args.seed is None else {"seed": args.seed}))
+    if args.max_epochs is not None:
+        cap = lambda o: dataclasses.replace(o, max_epochs=min(o.max_epochs, args.max_epochs))  # noqa: E731
+        config = dataclasses.replace(config, fem_optim=cap(config.fem_optim),
+                                     cpm_optim=cap(config.cpm_optim))
     started = time.perf_counter()
     dataset = load_dataset(args.data)
     print(f"loaded {len(dataset)} windows of {len(dataset.subjects)} subjects from {args.data} "

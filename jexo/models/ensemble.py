@@ -1,5 +1,10 @@
 """Ensembles as stacked pytrees: every leaf of a head gains leading axes (member, head).
 
+The default FEM design (``FEMConfig(arch="conv")``, ``jexo.models.fem_conv``) has one net per
+member with all 12 features as outputs: its leaves gain ONE leading axis (member), and apply
+is ``vmap(net)`` -> (members, 12) all the same. :func:`fem_arch` tells the designs apart
+from the params' structure alone.
+
 The FEM ensemble is one dict shaped like ``fem.py``'s single-head dict, each leaf with two
 extra leading axes (M members, F = 12 features), e.g. ``lstm1.w_in`` is (M, F, 2, C, 4H);
 the CPM ensemble likewise with (M, O = 8 outputs). Init is a vmap over split keys; apply is
@@ -20,6 +25,7 @@ import jax
 
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig, CPMParams, cpm_apply, cpm_init
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig, FEMParams, fem_apply, fem_init
+from jexo.models.fem_conv import conv_fem_apply, conv_fem_init
 from jexo.names import FEATURES, OUTPUTS
 
 DEFAULT_MEMBERS = 6  # paper Sec. II-D: 6 networks per model, on 6 random user subsets
@@ -39,9 +45,23 @@ def fem_ensemble_init(
 ) -> FEMParams:
     """Independent random FEM heads stacked with leaves (members, heads, ...).
 
-    Jitted (config, members and heads static): compiled once per process and shape.
+    For ``cfg.arch == "conv"`` one net per member with all features: leaves (members, ...)
+    (``heads`` is not used). Jitted (config, members and heads static): compiled once per
+    process and shape.
     """
+    if cfg.arch == "conv":
+        return jax.vmap(lambda k: conv_fem_init(k, cfg))(jax.random.split(key, members))
     return _stacked_init(fem_init, key, cfg, members, heads)
+
+
+def fem_arch(params: FEMParams) -> str:
+    """``"conv"`` or ``"bilstm"``: the FEM design of a params tree (from its keys)."""
+    return "conv" if "conv_0" in params else "bilstm"
+
+
+def fem_members(params: FEMParams) -> int:
+    """Members of a stacked FEM ensemble of either design."""
+    return int(params["out"]["b"].shape[0])
 
 
 @partial(jax.jit, static_argnums=(1, 2, 3))
@@ -81,8 +101,15 @@ def fem_ensemble_apply(
 ) -> jax.Array:
     """All FEM heads on one normalised window (T, C) -> (members, features) in [-1, 1].
 
-    With ``train=True`` each net draws its own input noise from ``key``.
+    With ``train=True`` each net draws its own input noise from ``key``. Either design
+    (:func:`fem_arch`); for ``"conv"`` params ``cfg`` gives the dilations.
     """
+    if fem_arch(params) == "conv":
+        if not train:
+            return jax.vmap(partial(conv_fem_apply, cfg=cfg), in_axes=(0, None))(params, window)
+        keys = jax.random.split(key, fem_members(params))
+        return jax.vmap(lambda p, k: conv_fem_apply(p, window, cfg, key=k, train=True))(
+            params, keys)
     if not train:
         return _over_heads(partial(fem_apply, cfg=cfg), (0, None))(params, window)
 

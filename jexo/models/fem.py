@@ -1,4 +1,8 @@
-"""The Features Extractor Model head: one window -> one normalised gait feature.
+"""The Features Extractor Model: its config for every design, and the paper's bi-LSTM head.
+
+Designs (``FEMConfig.arch``): ``"bilstm"`` is the paper's, one net per feature (below);
+``"conv"`` is the default beyond the paper, one temporal-convolution net per member with all
+12 features as outputs (``jexo.models.fem_conv``).
 
 Paper Sec. II-C: Gaussian noise (std 0.01, training only) -> bi-LSTM -> bi-LSTM -> flatten
 -> dense -> dense(1) -> tanh. Written for ONE window (T, C) and ONE member/feature; the
@@ -25,14 +29,20 @@ import jax.numpy as jnp
 
 from jexo.models.initializers import glorot_uniform_many, orthogonal
 from jexo.models.lstm import bilstm, bilstm_params
-from jexo.names import CHANNELS, WINDOW_LENGTH
+from jexo.names import CHANNELS, FEATURES, WINDOW_LENGTH
+
+ARCHS = ("bilstm", "conv")
 
 FEMParams = dict[str, dict[str, jax.Array]]
 
 
 @dataclasses.dataclass(frozen=True)
 class FEMConfig:
-    """FEM head architecture (the paper gives neither the LSTM width nor the dense width).
+    """FEM architecture (the paper gives neither the LSTM width nor the dense width).
+
+    ``arch="bilstm"`` (the paper's design; this class's defaults): 12 heads per member, read
+    ``hidden``, ``dense``, ``unroll``. ``arch="conv"``: one net per member with ``outputs``
+    features, reads ``conv_widths``, ``conv_kernel``, ``conv_dilations`` and ``dense``.
 
     hidden=32 is the reference size of the design card and of the benchmarks (the task is a
     smooth, 300 ms sequence; 32 units per direction is plenty and keeps 72 heads cheap);
@@ -46,15 +56,35 @@ class FEMConfig:
     unroll: int = 1  # lax.scan unroll of the recurrence (speed only)
     window_length: int = WINDOW_LENGTH  # samples per window (paper: 30 at 100 Hz)
     channels: int = len(CHANNELS)  # input channels per sample
+    arch: str = "bilstm"  # one of ARCHS
+    conv_widths: tuple[int, ...] = (64, 64, 64)  # "conv": channels of each conv layer
+    conv_kernel: int = 5  # "conv": taps per convolution
+    conv_dilations: tuple[int, ...] = (1, 2, 2)  # "conv": dilation of each conv layer
+    outputs: int = len(FEATURES)  # "conv": features per net
 
     def __post_init__(self):
-        for name in ("hidden", "dense", "unroll", "window_length", "channels"):
+        if self.arch not in ARCHS:
+            raise ValueError(f"FEMConfig.arch must be one of {ARCHS}, got {self.arch!r}")
+        # Lists (from JSON) become tuples: the config is a hashable jit static argument.
+        for name in ("conv_widths", "conv_dilations"):
+            object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
+        for name in ("hidden", "dense", "unroll", "window_length", "channels", "conv_kernel",
+                     "outputs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"FEMConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if len(self.conv_widths) != len(self.conv_dilations) or not self.conv_widths \
+                or min(self.conv_widths + self.conv_dilations) < 1:
+            raise ValueError(f"FEMConfig.conv_widths {self.conv_widths} and conv_dilations "
+                             f"{self.conv_dilations} must be positive and of equal length")
 
+    @property
+    def heads(self) -> int:
+        """Nets per member: 12 for the paper's one-net-per-feature design, else 1."""
+        return len(FEATURES) if self.arch == "bilstm" else 1
 
 
 DEFAULT_FEM_CONFIG = FEMConfig()
+
 
 def fem_init(key: jax.Array, cfg: FEMConfig) -> FEMParams:
     """Random (Keras-default, see ``bilstm_init``) parameters of one FEM head."""

@@ -5,10 +5,14 @@ random subset of users, 7 training + 2 validation users. What the paper leaves o
 learning rate, the patience, the subset size, the layer widths) is chosen here and says so.
 
 Presets (:func:`preset`):
-- ``paper``: the full-size models and schedule (GPU).
-- ``cpu``: small models and short epochs; trains FEM + CPM in a few minutes on 2 CPU cores
-  (used by the demo).
-- ``tiny``: seconds, for tests.
+- ``default``: the FEM design beyond the paper (one temporal-convolution net per member, all
+  12 features as outputs; ``jexo.models.fem_conv``) trained to convergence on 2 CPU cores
+  (``jexo train``'s and the demo's default).
+- ``paper``: the paper's design (one bi-LSTM per feature, 72 nets) at full size and
+  schedule (a GPU, or patience).
+- ``cpu``: the paper's design at a toy size (hidden 8) with a short schedule, the default
+  before ``default`` existed; kept for comparison.
+- ``tiny``: seconds, for tests (the default design, small).
 """
 
 from __future__ import annotations
@@ -74,6 +78,20 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
+_DEFAULT = TrainConfig(
+    name="default",
+    # One temporal-convolution net per member, all 12 features as outputs: ~1.6 MFLOP per
+    # window and member forward, GEMMs only, so full epochs fit the CPU budget.
+    fem=FEMConfig(arch="conv", conv_widths=(64, 64, 64), conv_kernel=5,
+                  conv_dilations=(1, 2, 2), dense=128),
+    fem_optim=OptimConfig(learning_rate=2e-3, batch_size=256, max_epochs=12, patience=4,
+                          final_lr_fraction=0.05),
+    cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=25, patience=4,
+                          max_steps_per_epoch=40, final_lr_fraction=0.1),
+    max_validation_samples=2000,
+    sigma_max_samples=64,
+)
+
 _CPU = TrainConfig(
     name="cpu",
     fem=FEMConfig(hidden=8, dense=16),
@@ -94,7 +112,8 @@ _CPU = TrainConfig(
 _TINY = TrainConfig(
     name="tiny",
     members=3,
-    fem=FEMConfig(hidden=4, dense=8),
+    fem=FEMConfig(arch="conv", conv_widths=(8, 8), conv_kernel=3, conv_dilations=(1, 2),
+                  dense=16),
     cpm=CPMConfig(widths=(16, 12, 8, 4)),
     fem_optim=OptimConfig(learning_rate=3e-3, batch_size=64, max_epochs=3, patience=2,
                           max_steps_per_epoch=4),
@@ -105,11 +124,12 @@ _TINY = TrainConfig(
     sigma_max_samples=16,
 )
 
-PRESETS = {"paper": TrainConfig(), "cpu": _CPU, "tiny": _TINY}
+PRESETS = {"default": _DEFAULT, "paper": TrainConfig(), "cpu": _CPU, "tiny": _TINY}
 
 
 def preset(name: str, **overrides) -> TrainConfig:
-    """A named preset (``paper``, ``cpu``, ``tiny``), optionally with top-level overrides."""
+    """A named preset (``default``, ``paper``, ``cpu``, ``tiny``), optionally with top-level
+    overrides."""
     try:
         config = PRESETS[name]
     except KeyError:

@@ -9,6 +9,11 @@ All heads of one member see the same inputs (the FEM's 12 heads share a window, 
 8 heads share the features) and their own target column. Members see different samples:
 each draws its batches from its own users only (``sample_mask``), with fixed shapes.
 
+Multi-output nets (``multi_output=True``, the default FEM design): one net per member whose
+apply returns all K targets ``(K,)``; leaves carry one leading axis (member). The loss is the
+mean MSE over the K targets; a "net" is then a member, and the per-net arrays below have
+shape ``(M, 1)`` so the rest of the code reads them like ``(M, H)``.
+
 Early stopping (Keras ``EarlyStopping(restore_best_weights=True)``, applied per net):
 after each epoch the validation loss of every net is compared with its best; the best
 parameters are kept in the state with ``jnp.where``; a net that has not improved for
@@ -38,6 +43,7 @@ class EnsembleTrainState(NamedTuple):
     opt_state: PyTree
     best_params: PyTree
     best_loss: jax.Array  # (M, H) best validation loss so far
+    best_columns: jax.Array  # (M, K) validation loss per target column at each net's best
     since_best: jax.Array  # (M, H) int32, epochs without improvement
     active: jax.Array  # (M, H) bool, still training
     epoch: jax.Array  # () int32, epochs completed
@@ -66,7 +72,10 @@ def _where_net(active: jax.Array, new: PyTree, old: PyTree) -> PyTree:
 def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransformation, *,
                           patience: int, min_delta: float = 0.0,
                           penalty_fn: Callable[[PyTree], jax.Array] | None = None,
-                          eval_chunk: int = 1024) -> EnsembleTrainer:
+                          eval_chunk: int = 1024, multi_output: bool = False,
+                          targets: int | None = None,
+                          members_apply: Callable[..., jax.Array] | None = None
+                          ) -> EnsembleTrainer:
     """Build the trainer for one kind of head.
 
     Args:
@@ -77,30 +86,54 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         penalty_fn: optional regulariser of one net's params added to its loss (the CPM's
             L2 kernel penalty).
         eval_chunk: examples per chunk when computing validation losses.
+        multi_output: nets return all ``targets`` outputs ``(K,)``; leaves have one leading
+            axis (member) instead of (member, head).
+        targets: K, the number of target columns (needed with ``multi_output``).
+        members_apply: optional ``members_apply(params, x (M, B, ...), *, key) -> (M, H, B)``,
+            every net of the stack on its member's batch in one call, with training noise
+            (per-head nets only). The step then differentiates the sum of the per-net losses
+            once (each net's gradient, as nets share nothing) instead of vmapping a per-net
+            step: the batched layout of ``jexo.models.fem_batched``.
 
     Returns:
         An :class:`EnsembleTrainer`; ``update`` and ``train_epoch`` are jitted.
     """
-    vv = lambda f, **kw: jax.vmap(jax.vmap(f, **kw), **kw)  # noqa: E731  (member, head)
+    if multi_output and targets is None:
+        raise ValueError("make_ensemble_trainer(multi_output=True) needs targets")
+    if multi_output:
+        vv = lambda f, **kw: jax.vmap(f, **kw)  # noqa: E731  (member)
+    else:
+        vv = lambda f, **kw: jax.vmap(jax.vmap(f, **kw), **kw)  # noqa: E731  (member, head)
+
+    def where_net(active: jax.Array, new: PyTree, old: PyTree) -> PyTree:
+        """Per-net select; a multi-output net's leaves have the member axis only."""
+        return _where_net(active[:, 0] if multi_output else active, new, old)
+
+    def net_shape(params: PyTree) -> tuple[int, int]:
+        leaf = jax.tree.leaves(params)[0]
+        return (leaf.shape[0], 1) if multi_output else leaf.shape[:2]
 
     def init(params: PyTree) -> EnsembleTrainState:
-        leaf = jax.tree.leaves(params)[0]
-        shape = leaf.shape[:2]
+        shape = net_shape(params)
+        columns = (shape[0], targets) if multi_output else shape
         return EnsembleTrainState(
             params=params,
             opt_state=vv(optimizer.init)(params),
             best_params=params,
             best_loss=jnp.full(shape, jnp.inf, jnp.float32),
+            best_columns=jnp.full(columns, jnp.inf, jnp.float32),
             since_best=jnp.zeros(shape, jnp.int32),
             active=jnp.ones(shape, bool),
             epoch=jnp.zeros((), jnp.int32),
         )
 
     def net_loss(params, x, y, w, key):
-        """Weighted MSE of one net on one batch: x (B, ...), y (B,), w (B,)."""
+        """Weighted MSE of one net on one batch: x (B, ...), y (B,) or (B, K), w (B,)."""
         keys = jax.random.split(key, y.shape[0])
         pred = jax.vmap(lambda xi, ki: apply_fn(params, xi, key=ki, train=True))(x, keys)
-        mse = jnp.sum(w * (pred - y) ** 2) / jnp.maximum(jnp.sum(w), 1.0)
+        sq = (pred - y) ** 2
+        sq = jnp.mean(sq, axis=-1) if multi_output else sq
+        mse = jnp.sum(w * sq) / jnp.maximum(jnp.sum(w), 1.0)
         return mse + (penalty_fn(params) if penalty_fn is not None else 0.0)
 
     def net_step(params, opt_state, x, y, w, key):
@@ -109,8 +142,29 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         return optax.apply_updates(params, updates), opt_state, loss
 
     # heads share x and w; members have their own x, y, w.
-    heads_step = jax.vmap(net_step, in_axes=(0, 0, None, 1, None, 0))
-    stacked_step = jax.vmap(heads_step, in_axes=(0, 0, 0, 0, 0, 0))
+    def batched_loss(params, x, y, w, key):
+        pred = members_apply(params, x, key=key)  # (M, H, B)
+        sq = (pred - jnp.swapaxes(y, 1, 2)) ** 2
+        per_net = jnp.sum(w[:, None, :] * sq, -1) / jnp.maximum(jnp.sum(w, -1), 1.0)[:, None]
+        if penalty_fn is not None:
+            per_net = per_net + vv(penalty_fn)(params)
+        return jnp.sum(per_net), per_net
+
+    if members_apply is not None:
+        if multi_output:
+            raise ValueError("members_apply is for per-head nets, not multi_output ones")
+
+        def stacked_step(params, opt_state, x, y, w, keys):
+            grads, loss = jax.grad(batched_loss, has_aux=True)(params, x, y, w, keys[0, 0])
+            updates, opt_state = vv(optimizer.update)(grads, opt_state, params)
+            return optax.apply_updates(params, updates), opt_state, loss
+    elif multi_output:
+        def stacked_step(params, opt_state, x, y, w, keys):
+            params, opt_state, loss = jax.vmap(net_step)(params, opt_state, x, y, w, keys[:, 0])
+            return params, opt_state, loss[:, None]
+    else:
+        heads_step = jax.vmap(net_step, in_axes=(0, 0, None, 1, None, 0))
+        stacked_step = jax.vmap(heads_step, in_axes=(0, 0, 0, 0, 0, 0))
 
     def update(state: EnsembleTrainState, x: jax.Array, y: jax.Array, w: jax.Array,
                key: jax.Array) -> tuple[EnsembleTrainState, jax.Array]:
@@ -127,31 +181,35 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         keys = jax.random.split(key, m * h).reshape(m, h)
         params, opt_state, loss = stacked_step(state.params, state.opt_state, x, y, w, keys)
         return state._replace(
-            params=_where_net(state.active, params, state.params),
-            opt_state=_where_net(state.active, opt_state, state.opt_state),
+            params=where_net(state.active, params, state.params),
+            opt_state=where_net(state.active, opt_state, state.opt_state),
         ), loss
 
     net_predict = lambda p, x: apply_fn(p, x, key=None, train=False)  # noqa: E731
-    predict_chunk = jax.vmap(jax.vmap(jax.vmap(net_predict, in_axes=(None, 0)),
-                                      in_axes=(0, None)), in_axes=(0, None))
+    if multi_output:  # (M, chunk, K) -> (M, K, chunk)
+        predict_chunk = lambda p, xc: jnp.swapaxes(  # noqa: E731
+            jax.vmap(jax.vmap(net_predict, in_axes=(None, 0)), in_axes=(0, None))(p, xc), 1, 2)
+    else:
+        predict_chunk = jax.vmap(jax.vmap(jax.vmap(net_predict, in_axes=(None, 0)),
+                                          in_axes=(0, None)), in_axes=(0, None))
 
     @jax.jit
     def _sq_error_sum(params, x, y, w):
-        """Sum over examples of w * (pred - y)^2 per net, scanning chunks: (M, H)."""
+        """Sum over examples of w * (pred - y)^2 per net and column, scanning chunks: (M, K)."""
 
         def body(acc, chunk):
             xc, yc, wc = chunk
-            pred = predict_chunk(params, xc)  # (M, H, chunk)
+            pred = predict_chunk(params, xc)  # (M, K, chunk)
             return acc + jnp.sum(wc * (pred - yc.T[None]) ** 2, axis=-1), None
 
-        leaf = jax.tree.leaves(params)[0]
-        acc0 = jnp.zeros(leaf.shape[:2], jnp.float32)
+        acc0 = jnp.zeros((net_shape(params)[0], y.shape[-1]), jnp.float32)
         return jax.lax.scan(body, acc0, (x, y, w))[0]
 
     def validation_loss(params: PyTree, x: np.ndarray, y: np.ndarray) -> jax.Array:
-        """Mean squared error of every net on shared validation data: (M, H).
+        """Mean squared error of every net and target column on shared validation data.
 
-        ``x`` is ``(n, ...)``, ``y`` is ``(n, H)``; the penalty is not included.
+        ``x`` is ``(n, ...)``, ``y`` is ``(n, K)``; returns ``(M, K)`` (K = H for per-head
+        nets); the penalty is not included.
         """
         n = x.shape[0]
         chunk = min(eval_chunk, n)
@@ -162,13 +220,21 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         split = lambda a: a.reshape(-1, chunk, *a.shape[1:])  # noqa: E731
         return _sq_error_sum(params, split(xp), split(yp), split(w)) / n
 
-    def end_epoch(state: EnsembleTrainState, val_loss: jax.Array) -> EnsembleTrainState:
-        """Early stopping bookkeeping for every net after one epoch (jnp.where, no ``if``)."""
+    def end_epoch(state: EnsembleTrainState, val_columns: jax.Array) -> EnsembleTrainState:
+        """Early stopping bookkeeping for every net after one epoch (jnp.where, no ``if``).
+
+        ``val_columns`` is :func:`validation_loss`'s ``(M, K)``; a multi-output net is
+        judged on its mean over the K columns.
+        """
+        val_loss = jnp.mean(val_columns, axis=1, keepdims=True) if multi_output \
+            else val_columns
         improved = state.active & (val_loss < state.best_loss - min_delta)
+        improved_rows = jnp.broadcast_to(improved, val_columns.shape)
         since_best = jnp.where(improved, 0, state.since_best + state.active.astype(jnp.int32))
         return state._replace(
-            best_params=_where_net(improved, state.params, state.best_params),
+            best_params=where_net(improved, state.params, state.best_params),
             best_loss=jnp.where(improved, val_loss, state.best_loss),
+            best_columns=jnp.where(improved_rows, val_columns, state.best_columns),
             since_best=since_best,
             active=state.active & (since_best < patience),
             epoch=state.epoch + 1,

@@ -34,10 +34,12 @@ from jexo.models.artefact import ArtefactMeta, ControllerParams
 from jexo.models.cpm import cpm_apply, cpm_l2_penalty
 from jexo.models.ensemble import cpm_ensemble_init, fem_ensemble_init
 from jexo.models.fem import fem_apply
+from jexo.models.fem_batched import fem_members_apply_noisy
+from jexo.models.fem_conv import conv_fem_apply
 from jexo.models.normalization import fit_channel_normalizer, fit_range_scaler
 from jexo.names import FEATURES, OUTPUTS
 from jexo.propagate.step import StepConfig
-from jexo.train.augment import interpolate_pairs
+from jexo.train.augment import TRUNK, interpolate_pairs, warp_pairs
 from jexo.train.calibration import fit_sigma_scale
 from jexo.train.config import OptimConfig, TrainConfig
 from jexo.train.ensemble_trainer import make_ensemble_trainer
@@ -48,13 +50,15 @@ from jexo.x2_constants import D_S, K_S
 
 def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim: OptimConfig,
                  x, y, sample_mask, x_val, y_val, key, *, penalty_fn=None, progress: bool,
-                 log: list, log_file=None) -> tuple[Any, dict]:
+                 log: list, log_file=None, multi_output: bool = False,
+                 members_apply=None) -> tuple[Any, dict]:
     """Train one stacked ensemble to early stopping; returns (best params, stage summary)."""
     from tqdm.auto import tqdm
 
     trainer = make_ensemble_trainer(apply_fn, optax.adam(learning_rate(optim, sample_mask)),
                                     patience=optim.patience, min_delta=optim.min_delta,
-                                    penalty_fn=penalty_fn)
+                                    penalty_fn=penalty_fn, multi_output=multi_output,
+                                    targets=len(head_names), members_apply=members_apply)
     state = trainer.init(params)
     members, heads = state.active.shape
     x, y = jnp.asarray(x), jnp.asarray(y)
@@ -88,7 +92,7 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
         if not active.any():
             break
     bar.close()
-    best_epoch = np.asarray(state.best_loss)  # (M, H) normalised MSE
+    best_epoch = np.asarray(state.best_columns)  # (M, K) normalised MSE per target
     summary = {
         "epochs": int(state.epoch),
         "seconds": round(time.perf_counter() - start, 2),
@@ -181,7 +185,13 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
 
     channel_norm = fit_channel_normalizer(dataset.windows[train_rows])
     feature_scale = fit_range_scaler(dataset.features[train_rows], FEATURES)
-    output_scale = fit_range_scaler(dataset.kinematics[train_rows], OUTPUTS)
+    # Kinematic warps for the CPM (each command's effect, jexo.train.augment.warp_pairs); the
+    # output range covers them so the heads' tanh can reach them.
+    warped = warp_pairs(dataset.features[train_rows], dataset.kinematics[train_rows],
+                        dataset.windows[train_rows, :, TRUNK], dataset.condition[train_rows],
+                        config.augment, jax.random.fold_in(jax.random.key(config.seed), 15))
+    output_scale = fit_range_scaler(np.concatenate([dataset.kinematics[train_rows],
+                                                    warped.kinematics]), OUTPUTS)
     norm_windows = lambda rows: np.asarray(channel_norm.normalize(dataset.windows[rows]))  # noqa: E731
     norm_features = lambda rows: np.asarray(feature_scale.normalize(dataset.features[rows]))  # noqa: E731
     norm_kinematics = lambda rows: np.asarray(output_scale.normalize(dataset.kinematics[rows]))  # noqa: E731
@@ -189,12 +199,17 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
     log: list[dict] = []
     log_file = open(log_path, "w") if log_path is not None else None
     try:
+        conv = config.fem.arch == "conv"
         fem, fem_summary = _train_stage(
-            "FEM", FEATURES, partial(fem_apply, cfg=config.fem),
+            "FEM", FEATURES, partial(conv_fem_apply if conv else fem_apply, cfg=config.fem),
             _init(fem_ensemble_init, next(keys), config.fem, config.members, len(FEATURES)),
             config.fem_optim, norm_windows(train_rows), norm_features(train_rows), sample_mask,
             norm_windows(val_rows), norm_features(val_rows), next(keys),
-            progress=progress, log=log, log_file=log_file)
+            progress=progress, log=log, log_file=log_file, multi_output=conv,
+            # the paper's design: all 72 nets in the batched layout (one scan, big GEMMs)
+            members_apply=None if conv else partial(
+                fem_members_apply_noisy, noise_std=config.fem.noise_std,
+                unroll=config.fem.unroll))
 
         cpm_x, cpm_y = norm_features(train_rows), norm_kinematics(train_rows)
         aug = interpolate_pairs(cpm_x, cpm_y, dataset.condition[train_rows], config.augment,
@@ -204,9 +219,10 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         cpm, cpm_summary = _train_stage(
             "CPM", OUTPUTS, partial(cpm_apply, cfg=config.cpm),
             _init(cpm_ensemble_init, next(keys), config.cpm, config.members, len(OUTPUTS)),
-            config.cpm_optim, np.concatenate([cpm_x, aug.features]),
-            np.concatenate([cpm_y, aug.kinematics]),
-            np.concatenate([sample_mask, aug_mask], axis=1),
+            config.cpm_optim,
+            np.concatenate([cpm_x, aug.features, feature_scale.normalize(warped.features)]),
+            np.concatenate([cpm_y, aug.kinematics, output_scale.normalize(warped.kinematics)]),
+            np.concatenate([sample_mask, aug_mask, sample_mask[:, warped.source]], axis=1),
             norm_features(val_rows), norm_kinematics(val_rows), next(keys),
             penalty_fn=partial(cpm_l2_penalty, cfg=config.cpm), progress=progress, log=log,
             log_file=log_file)
@@ -214,6 +230,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         if log_file is not None:
             log_file.close()
     cpm_summary["augmented_samples"] = len(aug.features)
+    cpm_summary["warped_samples"] = len(warped.features)
 
     params = ControllerParams(
         fem=fem, cpm=cpm, channel_norm=channel_norm, feature_scale=feature_scale,
