@@ -67,6 +67,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import logging
+    import sys
     from pathlib import Path
 
     from jexo.errors import ConfigError
@@ -120,6 +121,9 @@ def run(args) -> int:
         if recorder is not None:
             recorder.close()
         raise
-    print(server.announce(), flush=True)
+    # A thread that wants the GIL (the UDP loop, after its step) waits at most this long
+    # for another (the recorder formatting a flush, the page's stream): 0.5 ms, not 5 ms.
+    sys.setswitchinterval(5e-4)
+    print(server.announce(), flush=True)  # the terminal only: the URL carries the token
     print(f"page token: {token_source}", flush=True)
     return server.run()

@@ -97,7 +97,7 @@ _MAX_GAP_S = LogConfig().max_gap_s
 
 def session_name(label: str | None = None, now: float | None = None) -> str:
     stamp = datetime.fromtimestamp(time.time() if now is None else now, UTC)
-    name = stamp.strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"  # centiseconds: unique per start
+    name = stamp.strftime("%Y%m%dT%H%M%S.%f")[:-3] + "Z"  # milliseconds: unique per start
     if label:
         if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", label):
             raise ConfigError(f"session label {label!r}: use letters, digits, _ . - only")
