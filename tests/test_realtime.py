@@ -204,3 +204,38 @@ def test_serve_step_vmaps_over_streams():
         _, (want, want_status, _) = run(t, v)
         np.testing.assert_array_equal(status[b], want_status)
         np.testing.assert_allclose(refs.theta_d[b], want.theta_d, atol=1e-6)
+
+
+def test_step_with_self_selected_is_step_and_reports_the_fem_means():
+    """The serving step (:func:`step_with_self_selected`) gives exactly ``step``'s Reference,
+    and the FEM's own means before the command, which the override hides."""
+    from jexo.names import FEATURES
+    from jexo.propagate.command import Command
+    from jexo.propagate.realtime import step_with_self_selected
+    from jexo.propagate.step import StepConfig, feature_gaussian, step
+
+    params = random_params()
+    window = jnp.asarray(np.random.default_rng(3).normal(size=(30, 15)), jnp.float32)
+    command = Command({"step_length_l": 0.34}, phase_advance=3.0).arrays()
+    key = jax.random.key(5)
+    for config in (StepConfig(n_samples=16), StepConfig(mode="sigma")):
+        ref, self_selected = jax.jit(partial(step_with_self_selected, config=config))(
+            params, window, command, key)
+        expected = jax.jit(partial(step, config=config))(params, window, command, key)
+        for got, want in zip(ref, expected, strict=True):
+            np.testing.assert_array_equal(got, want)
+        raw_mu, _ = feature_gaussian(params, window, config)
+        np.testing.assert_allclose(self_selected, raw_mu, rtol=1e-6, atol=1e-7)
+        i = FEATURES.index("step_length_l")
+        assert ref.mu_f[i] == np.float32(0.34) and self_selected[i] != np.float32(0.34)
+
+
+def test_realtime_controller_reports_the_self_selected_means():
+    controller = Controller.from_params(random_params())
+    realtime = RealtimeController(controller, seed=0, deadline_s=1e9)  # never late here
+    t, values = stream(120)
+    realtime.command = None
+    ticks = [realtime.push(v, float(ti)) for ti, v in zip(t, values, strict=True)]
+    last = ticks[-1]
+    assert last.stepped and last.status == "ok"
+    np.testing.assert_allclose(last.self_selected, last.reference.mu_f, rtol=1e-6)  # no command
