@@ -21,9 +21,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-command-response", action="store_true",
                         help="skip the command response (sweeps of every therapist override "
                              "on the subjects' level walking, JSON key command_response)")
-    parser.add_argument("--command-windows", type=int, default=600,
+    parser.add_argument("--command-windows", type=int, default=1200,
                         help="level-walking windows per subject stepped per commanded value "
-                             "(default 600)")
+                             "(default 1200)")
     parser.add_argument("--command-samples", type=int, default=32,
                         help="Monte-Carlo samples per step in the sweeps (default 32)")
 

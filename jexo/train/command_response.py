@@ -142,7 +142,7 @@ def segment_lengths_from_logs(directory: str | Path) -> dict[str, tuple[float, f
 
 
 def level_walking(dataset: Dataset, segment_lengths: dict | None = None, *,
-                  max_speed_m_s: float = 0.7, max_windows_per_subject: int | None = 600,
+                  max_speed_m_s: float = 0.7, max_windows_per_subject: int | None = 1200,
                   min_run_windows: int = 160) -> Walking:
     """The level-walking windows at most ``max_speed_m_s`` fast, as contiguous runs.
 
@@ -168,6 +168,10 @@ def level_walking(dataset: Dataset, segment_lengths: dict | None = None, *,
         runs = np.unique(run[dataset.subject[rows] == s])
         share = len(rows) if max_windows_per_subject is None else max(
             min_run_windows, max_windows_per_subject // len(runs))
+        if max_windows_per_subject is not None and len(runs) * share > max_windows_per_subject:
+            # More runs than the cap holds: runs spread evenly over the subject's trials.
+            fit = max(1, max_windows_per_subject // share)
+            runs = runs[np.unique(np.linspace(0, len(runs) - 1, fit).round().astype(int))]
         taken = 0
         for r in runs:
             idx = np.flatnonzero(run == r)[:share]
@@ -500,7 +504,7 @@ def goals(result: dict) -> dict:
 
 def command_response(model, dataset: Dataset, segment_lengths: dict | None = None, *,
                      n_samples: int = 32, seed: int = 0, max_speed_m_s: float = 0.7,
-                     max_windows_per_subject: int | None = 600, sweeps=SWEEPS,
+                     max_windows_per_subject: int | None = 1200, sweeps=SWEEPS,
                      source: str = "controller",
                      progress: Callable[[str], None] | None = None) -> dict:
     """Sweep every override of a trained controller on ``dataset``'s level walking.

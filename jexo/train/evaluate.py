@@ -126,7 +126,7 @@ def predict(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
 def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int | None = 4000,
              seed: int = 0, plots: str | Path | None = None, command_response: bool = False,
              segment_lengths: dict | None = None, command_samples: int = 32,
-             command_windows: int | None = 600, progress=None) -> dict[str, Any]:
+             command_windows: int | None = 1200, progress=None) -> dict[str, Any]:
     """Metrics of a controller on ``dataset`` (meant: subjects never seen in training).
 
     Args:
