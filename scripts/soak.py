@@ -1,8 +1,9 @@
 """Soak test of ``jexo serve``: stream samples at 333 Hz from the Python client for minutes.
 
 Starts ``jexo serve`` in a child process as a clinic would run it (page token, session
-recording on), streams a log in a loop at a fixed rate with absolute-time pacing (the
-stream's own clock stamps the samples), and reports, for the whole run: the controller's
+recording on, a therapist page streaming and changing a command every 30 s), streams a log
+in a loop at a fixed rate with absolute-time pacing (the stream's own clock stamps the
+samples), and reports, for the whole run: the controller's
 step latency of every sample (from the replies), the server's own path (from its /health
 whole-run histogram: receive -> reply sent, the controller excluded), the client's round
 trips, deadline misses, lost replies, the statuses and the recording's counters, with the
@@ -95,6 +96,58 @@ def build_paper_model(out: Path) -> Path:
     save_artefact(out, params, meta)
     print(f"wrote the paper-size model (random init, untrained) to {out}")
     return out
+
+
+class Therapist:
+    """A page on the server, as in a clinic: the websocket stream (with heartbeats) and a
+    change every ``every_s`` (step length 40 cm, 55 cm, all back to self-selected, ...), so
+    the soak runs with the page streaming and the ramps working."""
+
+    CHANGES = (("api/override", {"feature": "step_length_l", "value": 0.40}),
+               ("api/override", {"feature": "step_length_l", "value": 0.55}),
+               ("api/phase_advance", {"delta": 5.0}),
+               ("api/reset", {}))
+
+    def __init__(self, ui_port: int, token: str, every_s: float = 30.0):
+        self.base = f"http://127.0.0.1:{ui_port}/"
+        self.ws_url = f"ws://127.0.0.1:{ui_port}/ws"
+        self.token, self.every_s = token, every_s
+        self.frames, self.changes, self.errors = 0, 0, []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+
+    def post(self, path: str, body: dict) -> None:
+        request = urllib.request.Request(
+            self.base + path, data=json.dumps(body).encode(),
+            headers={"Content-Type": "application/json",
+                     "Authorization": f"Bearer {self.token}"})
+        with urllib.request.urlopen(request, timeout=5) as response:
+            response.read()
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+
+        try:
+            with connect(self.ws_url, additional_headers={
+                    "Authorization": f"Bearer {self.token}"}, open_timeout=10) as ws:
+                next_beat = next_change = time.monotonic()
+                next_change += self.every_s
+                while not self.stop.is_set():
+                    try:
+                        ws.recv(timeout=0.2)
+                        self.frames += 1
+                    except TimeoutError:
+                        pass
+                    now = time.monotonic()
+                    if now >= next_beat:
+                        ws.send("alive")
+                        next_beat += 1.0
+                    if now >= next_change:
+                        self.post(*self.CHANGES[self.changes % len(self.CHANGES)])
+                        self.changes += 1
+                        next_change += self.every_s
+        except Exception as err:  # reported, never fatal to the soak
+            self.errors.append(repr(err))
 
 
 def loadavg() -> float:
@@ -244,6 +297,9 @@ def main() -> int:
                         "(default: a temporary one, JSON printed)")
     parser.add_argument("--no-record", action="store_true",
                         help="run the server without its session recording")
+    parser.add_argument("--no-page", action="store_true",
+                        help="no therapist page (by default one streams over the websocket "
+                        "and changes a command every 30 s)")
     args = parser.parse_args()
     if args.build_paper_model:
         build_paper_model(Path(args.build_paper_model))
@@ -259,7 +315,8 @@ def main() -> int:
     log = Path(args.log) if args.log else generated_log(Path(tmp.name), seconds=30.0)
     port, ui_port = free_port(), free_port()
     token_file = Path(tmp.name) / "token"
-    token_file.write_text(secrets.token_urlsafe(32))
+    token = secrets.token_urlsafe(32)
+    token_file.write_text(token)
     command = [sys.executable, "-m", "jexo.cli", "serve", "--model", model, "--port", str(port),
                "--ui-port", str(ui_port), "--step-every", str(args.step_every),
                "--token-file", str(token_file), "--sessions", str(out / "sessions"),
@@ -272,6 +329,7 @@ def main() -> int:
                                stdout=subprocess.DEVNULL)
     load_samples: list[tuple[float, float]] = []
     stop_sampling = threading.Event()
+    therapist = None if args.no_page else Therapist(ui_port, token)
     try:
         health_url = f"http://127.0.0.1:{ui_port}/health"
         before = wait_for_health(health_url, process)
@@ -284,6 +342,8 @@ def main() -> int:
                 stop_sampling.wait(10)
 
         threading.Thread(target=sample_load, daemon=True).start()
+        if therapist is not None:
+            therapist.thread.start()
         print(f"soak: {args.seconds:.0f} s at {args.rate:.0f} Hz, step every "
               f"{args.step_every}, deadline {deadline_s * 1e3:.1f} ms, load {loadavg():.2f}",
               flush=True)
@@ -292,6 +352,9 @@ def main() -> int:
         server = wait_for_health(health_url, process)
     finally:
         stop_sampling.set()
+        if therapist is not None:
+            therapist.stop.set()
+            therapist.thread.join(timeout=5)
         process.terminate()
         process.wait(timeout=60)
     from jexo.serve.protocol import STATUS_NAMES
@@ -327,6 +390,9 @@ def main() -> int:
         "server": {k: server[k] for k in ("messages_in", "messages_out", "drops", "fallbacks",
                                           "samples_handled", "controller_steps",
                                           "deadline_misses", "recording")},
+        "page": None if therapist is None else {
+            "frames": therapist.frames, "changes": therapist.changes,
+            "errors": therapist.errors},
         "loadavg": load_samples, "loadavg_end": loadavg(),
         "server_exit_code": process.returncode,
         "machine": {"cpus": os.cpu_count(), "platform": sys.platform},
@@ -357,6 +423,9 @@ def main() -> int:
           f"{server['samples_handled']} ({100 * dm['server_whole_run_fraction']:.3f} %, whole "
           f"run); after warm-up {dm['after_warmup']}; client late replies "
           f"{dm['client_late_replies']}")
+    if therapist is not None:
+        print(f"page: {therapist.frames} frames, {therapist.changes} changes, errors "
+              f"{therapist.errors or 'none'}")
     print(f"statuses {report['statuses']}; recording {server['recording']}; load at end "
           f"{report['loadavg_end']:.2f}; server exit code {process.returncode}")
     print(f"wrote {json_path}, {', '.join(str(f) for f in figures)}")

@@ -28,7 +28,7 @@ from jexo.errors import ConfigError
 from jexo.serve import record
 from jexo.serve.client import Client
 from jexo.serve.protocol import SENSOR_FIELDS
-from jexo.serve.record import STREAM_COLUMNS, SessionRecorder
+from jexo.serve.record import STREAM_COLUMNS, STREAM_DTYPE, SessionRecorder
 from jexo.serve.replay import list_sessions, read_stream, replay_session
 
 TOKEN = "record-test-token-0123456789"
@@ -113,7 +113,7 @@ def test_sigkill_mid_session_leaves_a_readable_recording_missing_at_most_a_secon
     changes = [json.loads(line) for line in (where["dir"] / "changes.jsonl").open()]
     assert [c["action"] for c in changes] == ["override"]
     assert changes[0]["feature"] == "step_length_l" and changes[0]["value"] == 0.4
-    assert TOKEN not in "".join(p.read_text() for p in where["dir"].iterdir())
+    assert all(TOKEN.encode() not in p.read_bytes() for p in where["dir"].iterdir())
 
     (listed,) = list_sessions(tmp_path / "sessions")
     assert not listed["closed"] and listed["samples"] >= must_keep
@@ -154,16 +154,13 @@ def test_replay_notices_a_reference_that_was_not_what_the_controller_gives(
     # Tamper with one recorded reference: replay must say so.
     tampered = tmp_path / "tampered"
     shutil.copytree(directory, tampered)
-    lines = (tampered / "stream.csv").read_text().splitlines()
-    fields = lines[250].split(",")
-    column = STREAM_COLUMNS.index("theta_d_knee_l")
-    fields[column] = repr(float(fields[column]) + 1e-3)
-    lines[250] = ",".join(fields)
-    (tampered / "stream.csv").write_text("\n".join(lines) + "\n")
+    records = np.fromfile(tampered / "stream.bin", STREAM_DTYPE)
+    records["theta_d_knee_l"][250] += np.float32(1e-3)
+    records.tofile(tampered / "stream.bin")
     report = replay_session(tampered, progress=False)
     assert not report["reproduced"]
     assert report["max_abs_diff"]["theta_d"] == pytest.approx(1e-3, rel=1e-3)
-    assert report["worst_row"]["theta_d"] == 249
+    assert report["worst_row"]["theta_d"] == 250
     assert main(["replay", str(tampered), "--quiet"]) == 1
 
 

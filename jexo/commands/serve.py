@@ -66,6 +66,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import gc
     import logging
     import sys
     from pathlib import Path
@@ -124,6 +125,8 @@ def run(args) -> int:
     # A thread that wants the GIL (the UDP loop, after its step) waits at most this long
     # for another (the recorder formatting a flush, the page's stream): 0.5 ms, not 5 ms.
     sys.setswitchinterval(5e-4)
+    gc.collect()
+    gc.freeze()  # the model and jax's objects: out of every later full collection's scan
     print(server.announce(), flush=True)  # the terminal only: the URL carries the token
     print(f"page token: {token_source}", flush=True)
     return server.run()

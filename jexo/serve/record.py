@@ -10,10 +10,14 @@ One session is one directory ``ROOT/<UTC start>[_<label>]/`` holding:
   (``samples_001``, ...) starts where the log format needs one: a client restart (seq 0) or
   a gap over the format's 0.1 s. Samples the format refuses (NaN, out of its bounds, time
   not increasing) are left out of these files and kept in the stream;
-- ``stream.csv``: one row per handled sample (:data:`STREAM_COLUMNS`): the sample exactly
-  as received (``repr`` floats), the therapist command the controller got (after the ramp),
-  the reply's status and the 40 numbers of the reference sent: what ``jexo replay`` feeds
-  back through the controller;
+- ``stream.bin``: one fixed-size little-endian record per handled sample
+  (:data:`STREAM_FIELDS`, struct :data:`STREAM_STRUCT`, also written into ``session.json``):
+  the sample exactly as received (float64), the therapist command the controller got (after
+  the ramp), the reply's status and the 40 numbers of the reference sent (float32, as the
+  controller computes them): what ``jexo replay`` feeds back through the controller. Binary
+  because packing a record costs the writer thread ~1 us where formatting 75 numbers as text
+  costs ~50 us, time it would hold the GIL against the UDP loop; a record cut short by a
+  kill is simply not read. ``numpy.fromfile(path, jexo.serve.record.STREAM_DTYPE)`` reads it;
 - ``changes.jsonl``: the therapist's changes and page connections, one JSON object a line,
   with timestamps, written as they happen.
 
@@ -33,11 +37,14 @@ import logging
 import math
 import os
 import re
+import struct
 import sys
 import threading
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+
+import numpy as np
 
 from jexo import names
 from jexo.data.log import FORMAT_VERSION, LogConfig, validate_sidecar
@@ -47,7 +54,7 @@ from jexo.serve.protocol import SENSOR_FIELDS, VERSION
 logger = logging.getLogger("jexo.serve")
 
 SESSION_FILE = "session.json"
-STREAM_FILE = "stream.csv"
+STREAM_FILE = "stream.bin"
 CHANGES_FILE = "changes.jsonl"
 SAMPLES_STEM = "samples_{:03d}"
 SESSION_FORMAT = "jexo-session"
@@ -58,15 +65,19 @@ OUTPUT_COLUMNS = (*(f"theta_d_{j}" for j in names.JOINTS),
                   *(f"K_{j}" for j in names.JOINTS), *(f"D_{j}" for j in names.JOINTS),
                   *(f"mu_{f}" for f in names.FEATURES), *(f"sigma_{f}" for f in names.FEATURES))
 COMMAND_COLUMNS = ("cmd_mask_bits", *(f"cmd_{f}" for f in names.FEATURES), "cmd_phase_advance")
-STREAM_COLUMNS = ("wall_time_unix_s", "seq", "restart", "sample_time_s", *SENSOR_FIELDS,
-                  *COMMAND_COLUMNS, "status", "stepped", "step_index", *OUTPUT_COLUMNS,
-                  "push_latency_s")
-# Inputs exactly (repr round-trips a float64); float32 outputs and commands to 9 digits
-# (round-trips a float32).
-_STREAM_FORMAT = ",".join(
-    ["%.6f", "%d", "%d", "%r"] + ["%r"] * len(SENSOR_FIELDS) + ["%d"]
-    + ["%.9g"] * (len(COMMAND_COLUMNS) - 1) + ["%d", "%d", "%d"]
-    + ["%.9g"] * len(OUTPUT_COLUMNS) + ["%.4e"]) + "\n"
+# (name, struct code) per record field: inputs as received (float64), the command and the
+# reference as the controller computes them (float32).
+STREAM_FIELDS = (("wall_time_unix_s", "d"), ("seq", "I"), ("restart", "B"),
+                 ("sample_time_s", "d"), *((name, "d") for name in SENSOR_FIELDS),
+                 ("cmd_mask_bits", "I"), *((name, "f") for name in COMMAND_COLUMNS[1:]),
+                 ("status", "B"), ("stepped", "B"), ("step_index", "I"),
+                 *((name, "f") for name in OUTPUT_COLUMNS), ("push_latency_s", "f"))
+STREAM_COLUMNS = tuple(name for name, _ in STREAM_FIELDS)
+STREAM_STRUCT = "<" + "".join(code for _, code in STREAM_FIELDS)
+_NUMPY_CODES = {"d": "<f8", "f": "<f4", "I": "<u4", "B": "u1"}
+STREAM_DTYPE = np.dtype([(name, _NUMPY_CODES[code]) for name, code in STREAM_FIELDS])
+_STREAM = struct.Struct(STREAM_STRUCT)
+assert _STREAM.size == STREAM_DTYPE.itemsize  # packed, no padding, either way
 _SAMPLE_COLUMNS = ("time", *SENSOR_FIELDS)
 _SAMPLE_FORMAT = ",".join(["%.9f"] + ["%.9g"] * len(SENSOR_FIELDS)) + "\n"
 _SENSORS = slice(4, 4 + len(SENSOR_FIELDS))
@@ -121,7 +132,10 @@ class _AppendFile:
             self.write(header)
 
     def write(self, text: str) -> None:
-        data = memoryview(text.encode())
+        self.write_bytes(text.encode())
+
+    def write_bytes(self, data: bytes) -> None:
+        data = memoryview(data)
         while data:
             written = os.write(self.fd, data)
             data = data[written:]
@@ -164,7 +178,8 @@ class SessionRecorder:
         self.started = time.time()
         self.info = {"format": SESSION_FORMAT, "version": SESSION_VERSION,
                      "started_unix_s": self.started, "started_utc": _utc(self.started),
-                     "protocol_version": VERSION, "stream_columns": list(STREAM_COLUMNS),
+                     "protocol_version": VERSION, "stream_struct": STREAM_STRUCT,
+                     "stream_columns": list(STREAM_COLUMNS),
                      "flush_s": flush_s, **(info or {})}
         _write_json_atomic(self.directory / SESSION_FILE, self.info)
         self._rows: collections.deque = collections.deque()
@@ -175,7 +190,7 @@ class SessionRecorder:
         self._segment = -1
         self._samples: _AppendFile | None = None
         self._last_sample_time = math.nan
-        self._stream = _AppendFile(self.directory / STREAM_FILE, ",".join(STREAM_COLUMNS) + "\n")
+        self._stream = _AppendFile(self.directory / STREAM_FILE)
         self._changes = _AppendFile(self.directory / CHANGES_FILE)
         self._changes_lock = threading.Lock()
         self._new_segment()
@@ -249,8 +264,8 @@ class SessionRecorder:
             return
         stream, samples = [], []
         for k, row in enumerate(rows):
-            stream.append(_STREAM_FORMAT % row)
-            if k % 32 == 31:
+            stream.append(_STREAM.pack(*row))
+            if k % 16 == 15:
                 time.sleep(0)  # hand the GIL to the UDP loop between small batches
             t, values = row[3], row[_SENSORS]
             if row[2] and self._segment_rows:  # a client restart: a new log
@@ -272,7 +287,7 @@ class SessionRecorder:
             self._segment_rows += 1
             self._last_sample_time = t
         self._write_samples(samples)
-        self._stream.write("".join(stream))
+        self._stream.write_bytes(b"".join(stream))
         self._stream.sync()
         self.rows_written += len(rows)
 

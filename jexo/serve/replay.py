@@ -14,7 +14,6 @@ other outputs are compared.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import sys
@@ -33,7 +32,9 @@ from jexo.serve.record import (
     SESSION_FILE,
     SESSION_FORMAT,
     STREAM_COLUMNS,
+    STREAM_DTYPE,
     STREAM_FILE,
+    STREAM_STRUCT,
 )
 
 GROUPS = {"theta_d": slice(0, 4), "dtheta_d": slice(4, 8), "K": slice(8, 12),
@@ -59,21 +60,25 @@ def read_session_info(directory: str | Path) -> dict:
 
 
 def read_stream(directory: str | Path) -> np.ndarray:
-    """The recorded stream (rows, len(STREAM_COLUMNS)) as float64; a partial last line (a
+    """The recorded stream (rows, len(STREAM_COLUMNS)) as float64; a record cut short (a
     kill during the write itself) is left out."""
     path = Path(directory) / STREAM_FILE
     if not path.is_file():
         raise ConfigError(f"{directory}: no {STREAM_FILE}")
-    lines = path.read_text().splitlines()
-    if not lines or lines[0].split(",") != list(STREAM_COLUMNS):
-        raise ConfigError(f"{path}: the header is not this jexo's stream columns")
-    width = len(STREAM_COLUMNS)
-    body = lines[1:]
-    if body and body[-1].count(",") != width - 1:
-        body = body[:-1]
-    if not body:
-        return np.zeros((0, width))
-    return np.loadtxt(io.StringIO("\n".join(body)), delimiter=",", ndmin=2)
+    info = read_session_info(directory)
+    if info.get("stream_struct", STREAM_STRUCT) != STREAM_STRUCT:
+        raise ConfigError(f"{path}: recorded with another record layout "
+                          f"({info.get('stream_struct')}); this jexo reads {STREAM_STRUCT}")
+    data = path.read_bytes()
+    records = np.frombuffer(data, STREAM_DTYPE, count=len(data) // STREAM_DTYPE.itemsize)
+    return np.stack([records[name].astype(np.float64) for name in STREAM_COLUMNS], axis=1) \
+        if len(records) else np.zeros((0, len(STREAM_COLUMNS)))
+
+
+def stream_rows(directory: str | Path) -> int:
+    """How many complete records a session's stream holds (without reading it)."""
+    path = Path(directory) / STREAM_FILE
+    return path.stat().st_size // STREAM_DTYPE.itemsize if path.is_file() else 0
 
 
 def _count_lines(path: Path) -> int:
@@ -95,7 +100,7 @@ def list_sessions(root: str | Path) -> list[dict]:
         except ConfigError as err:
             sessions.append({"name": directory.name, "error": str(err)})
             continue
-        rows = max(0, _count_lines(directory / STREAM_FILE) - 1)
+        rows = stream_rows(directory)
         segments = sorted(directory.glob("samples_*.csv"))
         sessions.append({
             "name": directory.name, "path": str(directory),
@@ -178,7 +183,7 @@ def replay_session(directory: str | Path, model: str | None = None, progress: bo
         ref = tick.reference
         got = np.concatenate([np.ravel(x) for x in (ref.theta_d, ref.dtheta_d, ref.K, ref.D,
                                                     ref.mu_f, ref.sigma_f)]).astype(np.float64)
-        want = row[_OUTPUTS].astype(np.float32).astype(np.float64)  # recorded: float32
+        want = row[_OUTPUTS]  # recorded as float32, as computed
         diff = np.abs(got - want)
         diff[np.isnan(got) & np.isnan(want)] = 0.0
         if status == late:
