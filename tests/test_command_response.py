@@ -6,6 +6,9 @@ The scripted gait is independent of jexo: each ankle travels relative to the hip
 path (stance: straight back over half the stride; swing: forward with a lift), and the
 joint angles come from a two-link inverse kinematics written out here, so the step length,
 foot lift and ROM the reference should imply are known exactly.
+
+The trained-model tests share one tiny controller (a module fixture: ~15 s of training and
+compiling on a quiet 2-core CPU, most of this file's time).
 """
 
 from __future__ import annotations
@@ -423,3 +426,17 @@ def test_evaluate_reports_the_command_response(small_model, tmp_path):
     assert (tmp_path / cr.PLOT_FILE).stat().st_size > 10_000
     section = "\n".join(command_response_section(response))
     assert "step length 0.18 → 0.34 m" in section and "goals met" in section
+
+
+def test_segment_lengths_come_from_the_sidecars(tmp_path):
+    import json
+
+    (tmp_path / "S01").mkdir()
+    (tmp_path / "S01" / "a.json").write_text(json.dumps(
+        {"subject_id": "S01", "thigh_length_m": 0.41, "shank_length_m": 0.43}))
+    (tmp_path / "b.json").write_text(json.dumps({"subject_id": "S02"}))  # X2 defaults
+    (tmp_path / "c.json").write_text("not json")
+    from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
+
+    assert cr.segment_lengths_from_logs(tmp_path) == {
+        "S01": (0.41, 0.43), "S02": (THIGH_LENGTH_M, SHANK_LENGTH_M)}
