@@ -23,6 +23,7 @@ import pytest
 from _serve import generated_log, log_samples, small_artefact
 
 from jexo.cli import main
+from jexo.data.dataset import load_dataset
 from jexo.data.log import read_trial
 from jexo.errors import ConfigError
 from jexo.serve import record
@@ -115,6 +116,8 @@ def test_sigkill_mid_session_leaves_a_readable_recording_missing_at_most_a_secon
     assert changes[0]["feature"] == "step_length_l" and changes[0]["value"] == 0.4
     assert all(TOKEN.encode() not in p.read_bytes() for p in where["dir"].iterdir())
 
+    assert len(load_dataset(where["dir"])) > 0  # clinic sessions are training data
+
     (listed,) = list_sessions(tmp_path / "sessions")
     assert not listed["closed"] and listed["samples"] >= must_keep
 
@@ -195,6 +198,17 @@ def test_recorder_segments_where_the_log_format_needs_them(tmp_path, monkeypatch
     with pytest.raises(ConfigError, match="never overwritten"):
         SessionRecorder(tmp_path)  # the same name again: refused, nothing touched
     assert len(read_trial(directory / "samples_000.csv").time) == 50
+
+
+def test_serve_refuses_before_recording_anything(run_dir, tmp_path, capsys):
+    sessions = tmp_path / "sessions"
+    assert main(["serve", "--model", str(run_dir), "--host", "0.0.0.0", "--port", "0",
+                 "--ui-port", "0", "--sessions", str(sessions)]) == 2
+    assert "needs a peer" in capsys.readouterr().err
+    assert main(["serve", "--model", str(run_dir), "--port", "0", "--ui-port", "0",
+                 "--sessions", str(sessions), "--trial-condition", "jogging"]) == 2
+    assert "trial_condition" in capsys.readouterr().err
+    assert not sessions.exists() or not any(sessions.iterdir())
 
 
 def test_a_full_queue_counts_rows_instead_of_blocking(tmp_path):

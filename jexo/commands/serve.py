@@ -97,31 +97,29 @@ def run(args) -> int:
     # Loads the artefact and compiles the step now, not on the exoskeleton's first samples.
     controller = load_realtime(args.model, seed=args.seed, step_every=args.step_every,
                                deadline_s=deadline_s, **options)
-    recorder = None
-    if not args.no_record:
+    try:
+        server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port,
+                            session=Session(on_disconnect=args.on_disconnect), token=token,
+                            peer=args.peer, ramp=ramp)
+    except OSError as err:
+        raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
+                          f"{err.strerror}") from None
+    if not args.no_record:  # only once the server is bound: no empty session on a refusal
         info = {"model": str(Path(args.model).resolve()), "step_every": args.step_every,
                 "deadline_s": controller.deadline_s, "seed": args.seed, "mode": args.mode,
                 "n_samples": controller.controller.config.n_samples,
                 "ramp": {"rates_si_per_s": ramp.rate_by_kind,
                          "phase_advance_pct_per_s": ramp.phase_rate},
                 "on_disconnect": args.on_disconnect, "peer": args.peer,
-                "host": args.host, "port": args.port}
+                "host": args.host, "port": server.udp_address[1]}
         sidecar = {"subject_id": args.subject, "trial_condition": args.trial_condition,
                    "operator": args.operator, "site": args.site}
-        recorder = SessionRecorder(args.sessions, info, sidecar, label=args.label)
-    try:
-        server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port,
-                            session=Session(on_disconnect=args.on_disconnect), token=token,
-                            peer=args.peer, ramp=ramp, recorder=recorder)
-    except OSError as err:
-        if recorder is not None:
-            recorder.close()
-        raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
-                          f"{err.strerror}") from None
-    except ConfigError:
-        if recorder is not None:
-            recorder.close()
-        raise
+        try:
+            server.attach_recorder(SessionRecorder(args.sessions, info, sidecar,
+                                                   label=args.label))
+        except BaseException:
+            server.stop()
+            raise
     # A thread that wants the GIL (the UDP loop, after its step) waits at most this long
     # for another (the recorder formatting a flush, the page's stream): 0.5 ms, not 5 ms.
     sys.setswitchinterval(5e-4)

@@ -163,6 +163,9 @@ class SessionRecorder:
     def __init__(self, root: str | os.PathLike, info: dict | None = None,
                  sidecar: dict | None = None, label: str | None = None,
                  flush_s: float = 0.5, max_rows: int = 10_000):
+        self.sidecar = {**DEFAULT_SIDECAR, **(sidecar or {})}
+        validate_sidecar({"format_version": FORMAT_VERSION, "trial": "samples_000",
+                          **self.sidecar}, "session sidecar (--subject, ...)", "samples_000")
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.directory = self.root / session_name(label)
@@ -171,9 +174,6 @@ class SessionRecorder:
         except FileExistsError:
             raise ConfigError(f"{self.directory} exists already; a session is never "
                               f"overwritten") from None
-        self.sidecar = {**DEFAULT_SIDECAR, **(sidecar or {})}
-        validate_sidecar({"format_version": FORMAT_VERSION, "trial": "samples_000",
-                          **self.sidecar}, "session sidecar (--subject, ...)", "samples_000")
         self.flush_s, self.max_rows = flush_s, max_rows
         self.started = time.time()
         self.info = {"format": SESSION_FORMAT, "version": SESSION_VERSION,

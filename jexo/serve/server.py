@@ -96,16 +96,14 @@ class JexoServer:
             raise ConfigError(f"binding beyond loopback ({host}) needs a page token")
         self.token = token
         self.session = session or Session()
-        self.recorder = recorder
-        if recorder is not None:
-            self.session.listeners.append(recorder.change)
+        self.recorder = None
         # Count deadline misses against the loop's own deadline, where it has one.
         self.metrics = Metrics(deadline_s=getattr(controller, "deadline_s", SENSOR_PERIOD_S))
         if reset is None and isinstance(controller, RealtimeController):
             reset = controller.reset
         self.ramp = ramp or CommandRamp()
         self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset,
-                             peer=peer, ramp=self.ramp, recorder=recorder)
+                             peer=peer, ramp=self.ramp)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -126,6 +124,15 @@ class JexoServer:
                                 lifespan="off", access_log=False)  # URLs may carry the token
         self._web = _Uvicorn(config)
         self._web_thread: threading.Thread | None = None
+        if recorder is not None:
+            self.attach_recorder(recorder)
+
+    def attach_recorder(self, recorder) -> None:
+        """Record this server's session (before :meth:`start`): every handled sample and
+        every change goes to ``recorder`` (:class:`jexo.serve.record.SessionRecorder`)."""
+        self.recorder = recorder
+        self.udp.recorder = recorder
+        self.session.listeners.append(recorder.change)
 
     def _health_extra(self) -> dict:
         if self.recorder is None:
