@@ -263,10 +263,10 @@ class SessionRecorder:
         if not rows:
             return
         stream, samples = [], []
-        for k, row in enumerate(rows):
+        for row in rows:
+            # No time.sleep(0) between rows: measured, it delays a waking UDP thread more
+            # than it helps; the serve process's 0.5 ms switch interval bounds the wait.
             stream.append(_STREAM.pack(*row))
-            if k % 16 == 15:
-                time.sleep(0)  # hand the GIL to the UDP loop between small batches
             t, values = row[3], row[_SENSORS]
             if row[2] and self._segment_rows:  # a client restart: a new log
                 self._write_samples(samples)
