@@ -113,6 +113,13 @@ def test_page_asks_for_the_token_and_login_sets_a_strict_cookie(server):
     assert status == 200 and 'id="overrides"' in page
 
 
+def test_static_serves_only_code_and_style(server):
+    assert request(server, "static/app.js")[0] == 200
+    assert request(server, "static/style.css")[0] == 200
+    for path in ("static/index.html", "static/login.html", "static/../web.py"):
+        assert request(server, path)[0] == 404, path
+
+
 def test_commands_must_be_json(server):
     status, answer, _ = request(server, "api/reset", {}, {"Authorization": f"Bearer {TOKEN}",
                                                          "Content-Type": "text/plain"})

@@ -1,7 +1,7 @@
 """The therapist's page as an ASGI app (Starlette): live state over a websocket, commands.
 
-Routes (all but ``/health``, ``/login`` and the static files need the token: the cookie
-set at login, ``Authorization: Bearer TOKEN``, or ``?token=TOKEN``):
+Routes (all but ``/health``, ``/login`` and the script and style sheet need the token: the
+cookie set at login, ``Authorization: Bearer TOKEN``, or ``?token=TOKEN``):
 
     GET  /                  the page (static/index.html); without the token, the login page
                             (401); ``/?token=...`` sets the cookie and redirects to ``/``
@@ -16,6 +16,7 @@ set at login, ``Authorization: Bearer TOKEN``, or ``?token=TOKEN``):
     POST /api/reset         all back to self-selected (ramped)
     WS   /ws                /api/state at ``stream_hz``; the page sends a heartbeat every
                             second, a page silent for ``heartbeat_timeout_s`` counts as gone
+    GET  /static/app.js, /static/style.css   the page's code and style (no data)
 
 A change sets the therapist's target; the UDP loop ramps the applied command toward it
 (:mod:`jexo.serve.ramp`). Commands must be ``application/json`` POSTs (a cross-site form
@@ -34,8 +35,7 @@ from urllib.parse import urlsplit
 from starlette.applications import Starlette
 from starlette.requests import HTTPConnection, Request
 from starlette.responses import FileResponse, JSONResponse, RedirectResponse, Response
-from starlette.routing import Mount, Route, WebSocketRoute
-from starlette.staticfiles import StaticFiles
+from starlette.routing import Route, WebSocketRoute
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from jexo import names
@@ -107,6 +107,11 @@ def create_app(session: Session, metrics: Metrics, *, token: str | None,
 
     async def favicon(request: Request):
         return Response(status_code=204)
+
+    def static(name: str, media_type: str):
+        async def endpoint(request: Request):
+            return FileResponse(STATIC_DIR / name, media_type=media_type)
+        return endpoint
 
     async def health(request: Request):
         body = {"status": "ok", "uptime_s": time.time() - started, **metrics.snapshot()}
@@ -186,7 +191,9 @@ def create_app(session: Session, metrics: Metrics, *, token: str | None,
         Route("/api/phase_advance", guarded(phase_advance), methods=["POST"]),
         Route("/api/reset", guarded(reset), methods=["POST"]),
         WebSocketRoute("/ws", stream),
-        Mount("/static", StaticFiles(directory=STATIC_DIR), name="static"),
+        # Only the script and the style sheet: the pages themselves go through "/".
+        Route("/static/app.js", static("app.js", "text/javascript")),
+        Route("/static/style.css", static("style.css", "text/css")),
     ])
 
 
