@@ -2,7 +2,7 @@
 
 1. cohort: 9 virtual subjects (7 training + 2 validation), both controller conditions,
    level walking, ramps and stairs; 2 external subjects for the online test (paper design).
-2. train: FEM and CPM ensembles (CPU-sized preset; the paper-size one on a GPU or asked for).
+2. train: FEM and CPM ensembles (the default preset; the paper-size one on a GPU or asked for).
 3. evaluate: feature MAE, CPM R^2 and calibration on the validation subjects and on the
    external subjects (never seen in training).
 4. closed_loop: the paper's Fig. 2 protocol in MJX for the external subjects.
@@ -27,7 +27,7 @@ class DemoConfig:
     subjects: int = 9  # paper: 9 participants (7 training + 2 validation)
     external_subjects: int = 2  # paper: 2 new users for the online test
     minutes: float = 4.0  # walking per subject, shared by the two controller conditions
-    train_preset: str = "cpu"
+    train_preset: str = "default"  # jexo.train.config: the conv FEM design (issue 17)
     eval_windows: int = 3000
     eval_samples: int = 64
     sim_segment_s: float = 6.0  # simulated seconds per protocol segment
