@@ -33,8 +33,8 @@ def test_ratios_pair_each_jexo_row_with_its_baseline_twin():
          "median_ms": 20.0, "p99_ms": 30.0, "best_median_ms": 18.0},
     ], "ratios": []}
     report.add_ratios(doc, ["tflite"])
-    assert doc["ratios"] == [{"impl": "kernel", "baseline": "tflite", "h": 32, "n": 256,
-                              "mode": "mc", "median_ratio": 10.0, "p99_ratio": 7.5,
+    assert doc["ratios"] == [{"impl": "kernel", "arch": "paper", "baseline": "tflite", "h": 32,
+                              "n": 256, "mode": "mc", "median_ratio": 10.0, "p99_ratio": 7.5,
                               "best_median_ratio": 12.0}]
 
 

@@ -227,3 +227,23 @@ def test_conv_fem_kernel_equals_float64_numpy(impl):
     batched = jax.jit(jax.vmap(lambda w: fem_fn(params, w, cfg)))(windows)
     want = jax.vmap(lambda w: fem_ensemble_apply(params, w, cfg))(windows)
     np.testing.assert_allclose(batched, want, atol=ATOL)
+
+
+def test_pallas_fem_interpreted_equals_float64_numpy():
+    params, cfg = _fem(16)
+    windows = _window(5, (3, 30, 15))  # B = 3: a padded window tile
+    got = jax.jit(jax.vmap(lambda w: fused.fem_ensemble_apply_pallas(params, w, cfg)))(windows)
+    for b in range(3):
+        np.testing.assert_allclose(got[b], fem_ensemble(params, windows[b]), atol=ATOL)
+
+
+def test_gpu_bf16_xla_paths_equal_float64_numpy_within_bf16_tolerance():
+    params, cfg = _fem(16)
+    got = jax.jit(fused.fem_ensemble_apply_xla_bf16, static_argnums=2)(params, _window(), cfg)
+    np.testing.assert_allclose(got, fem_ensemble(params, _window()), atol=FAST_CPM_ATOL)
+    cpm = cpm_ensemble_init(jax.random.PRNGKey(4), CPMConfig(), members=2, heads=3)
+    feats = jax.random.normal(jax.random.PRNGKey(9), (20, 12))
+    got = np.asarray(jax.jit(fused.cpm_ensemble_apply_xla_bf16)(cpm, feats))
+    want = np.stack([np.stack([cpm_head(ensemble_head(cpm, m, o), np.asarray(feats))
+                               for o in range(3)]) for m in range(2)])
+    np.testing.assert_allclose(got, want, atol=FAST_CPM_ATOL)

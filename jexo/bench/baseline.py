@@ -27,6 +27,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from jexo.bench import report
+from jexo.bench.inputs import bench_inputs
 from jexo.models.cpm import CPMConfig
 from jexo.models.ensemble import ensemble_head
 from jexo.names import CHANNELS, FEATURES, OUTPUTS, WINDOW_LENGTH
@@ -164,8 +166,6 @@ class PaperDeployment:
 
     def __init__(self, runtime: str, h: int = 32, n: int = 256, dense: int = 64,
                  cfg: CPMConfig | None = None, params=None, seed: int = 0):
-        from jexo.bench.latency import bench_inputs
-
         if runtime not in BASELINES:
             raise ValueError(f"baseline runtime must be one of {BASELINES}, got {runtime!r}")
         cfg = cfg or CPMConfig()
@@ -206,7 +206,6 @@ def check_against_jexo(runtime: str, h: int = 32) -> tuple[float, float]:
     import jax
     import jax.numpy as jnp
 
-    from jexo.bench.latency import bench_inputs
     from jexo.models.cpm import cpm_apply
     from jexo.models.fem import fem_apply
 
@@ -226,9 +225,6 @@ def measure(runtime: str, h: int, n: int, timing) -> dict:
     """One latency row (``jexo.bench.report`` keys) for the replica with ``runtime``."""
     import time
 
-    from jexo.bench import report
-    from jexo.bench.latency import bench_inputs
-
     start = time.perf_counter()
     deployment = PaperDeployment(runtime, h=h, n=n)
     setup = time.perf_counter() - start
@@ -244,7 +240,8 @@ def measure(runtime: str, h: int, n: int, timing) -> dict:
             times.append(time.perf_counter() - start)
         rounds.append(times)
     deployment.close()
-    return {"impl": runtime, "what": "step", "mode": "mc", "h": h, "n": n, "batch": 1,
+    return {"impl": runtime, "arch": "paper", "what": "step", "mode": "mc", "h": h, "n": n,
+            "batch": 1,
             **report.summarize(rounds), "compile_s": setup}
 
 

@@ -10,11 +10,14 @@ A results document (what ``--json FILE`` writes) is one JSON object:
     versions     {python, jax, jaxlib, numpy, jexo, and tensorflow / onnxruntime if present}
     config       the run's settings (impls, h, n, repeats, rounds, quick)
     results[]    one row per measurement:
-                   impl        "reference" | "xla" | "kernel" | "tflite" | "onnxruntime" | ...
+                   impl        "reference" | "xla" | "kernel" | "fast" | "tflite" |
+                               "onnxruntime" | ...
+                   arch        "paper" (72 bi-LSTM FEM heads) | "default" (conv FEM per member)
                    what        "step" | "stage:fem" | "stage:sampling" | "stage:cpm" |
                                "stage:impedance" | "batch"
                    mode        "mc" | "sigma"
-                   h, n        LSTM units, Monte-Carlo samples (n = sigma points in "sigma")
+                   h, n        LSTM units (paper arch; null otherwise), Monte-Carlo samples
+                               (n = sigma points in "sigma")
                    batch       windows per call (1 for single steps)
                    unroll      lax.scan unroll of the LSTM recurrence (xla/reference impls)
                    median_ms, p50_ms, p90_ms, p99_ms, max_ms, min_ms, mean_ms  per call
@@ -23,7 +26,7 @@ A results document (what ``--json FILE`` writes) is one JSON object:
                    compile_s   first call (trace + compile), where measured
                    gflops      GFLOP/s at the median, where the FLOPs are known
                    steps_per_s batch / median (throughput rows)
-    ratios[]     {impl, baseline, h, n, mode, median_ratio, p99_ratio, best_median_ratio}:
+    ratios[]     {impl, arch, baseline, h, n, mode, median_ratio, p99_ratio, best_median_ratio}:
                  baseline time / jexo time, same run, same machine (> 1: jexo is faster).
 """
 
@@ -131,18 +134,23 @@ def new_document(kind: str, config: dict) -> dict:
 
 
 def add_ratios(doc: dict, baselines: Sequence[str]) -> None:
-    """Append baseline/jexo ratio rows for every jexo step row that has a baseline twin."""
+    """Append baseline/jexo ratio rows for every jexo step row that has a baseline twin.
+
+    Twins share n, mode and batch, and h where the jexo row is of the paper's architecture
+    (the replicas are the paper's deployment; other architectures are compared with it too).
+    """
     rows = [r for r in doc["results"] if r["what"] == "step"]
     for base in rows:
         if base["impl"] not in baselines:
             continue
         for row in rows:
-            same = all(row[k] == base[k] for k in ("h", "n", "mode", "batch"))
-            if not same or row["impl"] in baselines:
+            arch = row.get("arch", "paper")
+            keys = ("n", "mode", "batch") + (("h",) if arch == "paper" else ())
+            if not all(row[k] == base[k] for k in keys) or row["impl"] in baselines:
                 continue
             doc["ratios"].append({
-                "impl": row["impl"], "baseline": base["impl"], "h": row["h"], "n": row["n"],
-                "mode": row["mode"],
+                "impl": row["impl"], "arch": arch, "baseline": base["impl"], "h": row["h"],
+                "n": row["n"], "mode": row["mode"],
                 "median_ratio": base["median_ms"] / row["median_ms"],
                 "p99_ratio": base["p99_ms"] / row["p99_ms"],
                 "best_median_ratio": base["best_median_ms"] / row["best_median_ms"],
@@ -161,13 +169,13 @@ def format_table(doc: dict) -> str:
         "config: " + ", ".join(f"{k}={v}" for k, v in doc["config"].items()),
         "",
     ]
-    cols = ("impl", "what", "mode", "h", "n", "batch", "unroll", "median_ms", "p90_ms", "p99_ms",
-            "max_ms", "best_median_ms", "compile_s", "gflops", "steps_per_s")
+    cols = ("impl", "arch", "what", "mode", "h", "n", "batch", "unroll", "median_ms", "p90_ms",
+            "p99_ms", "max_ms", "best_median_ms", "compile_s", "gflops", "steps_per_s")
     lines = [_row(cols, {c: c for c in cols})]
     lines += [_row(cols, r) for r in doc["results"]]
     if doc["ratios"]:
         lines += ["", "speed-up (baseline time / jexo time, same run):"]
-        rcols = ("impl", "baseline", "mode", "h", "n", "median_ratio", "p99_ratio",
+        rcols = ("impl", "arch", "baseline", "mode", "h", "n", "median_ratio", "p99_ratio",
                  "best_median_ratio")
         lines += [_row(rcols, {c: c for c in rcols})]
         lines += [_row(rcols, r) for r in doc["ratios"]]

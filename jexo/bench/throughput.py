@@ -15,13 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jexo.bench import report
-from jexo.bench.latency import (
-    Timing,
-    bench_inputs,
-    step_config,
-    step_module,
-    time_calls,
-)
+from jexo.bench.inputs import bench_inputs
+from jexo.bench.latency import step_config, step_module
+from jexo.bench.timing import Timing, time_calls
 from jexo.models import fused
 from jexo.models.cpm import CPMConfig
 from jexo.models.fem import FEMConfig
@@ -36,9 +32,10 @@ def batched_controller_step(impl: str, n: int, h: int = 32, unroll: int = 1) -> 
     return jax.jit(fn)
 
 
-def batch_inputs(h: int, batch: int):
+def batch_inputs(h: int, batch: int, impl: str = "reference"):
     """Params, B slightly different windows, B neutral commands, B keys."""
     params, window, command, key = bench_inputs(h)
+    params = fused.prepare_params(params, impl)
     noise = np.random.default_rng(0).normal(0.0, 0.01, (batch, *window.shape))
     windows = window[None] + jnp.asarray(noise, window.dtype)
     return params, windows, stack_commands([command] * batch), jax.random.split(key, batch)
@@ -47,7 +44,7 @@ def batch_inputs(h: int, batch: int):
 def measure_batch(impl: str, h: int, n: int, batch: int, timing: Timing,
                   unroll: int = 1) -> dict:
     """One throughput row: B steps per call."""
-    args = batch_inputs(h, batch)
+    args = batch_inputs(h, batch, impl)
     rounds, first = time_calls(batched_controller_step(impl, n, h, unroll), args, timing)
     row = {"impl": impl, "what": "batch", "mode": "mc", "h": h, "n": n, "batch": batch,
            "unroll": unroll,

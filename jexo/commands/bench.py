@@ -17,8 +17,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="few repeats, h=32 and N=32,256 only (smoke test)")
     parser.add_argument("--impl", default="kernel,xla,reference",
-                        help="comma list of ensemble impls: kernel, xla, reference, auto "
-                        "(default: %(default)s; 'kernel' is skipped where it cannot build)")
+                        help="comma list of ensemble impls: kernel, fast (bf16/AMX), xla, "
+                        "reference, auto (default: %(default)s; kernel and fast are skipped "
+                        "where the C++ kernels cannot build)")
+    parser.add_argument("--arch", default="paper",
+                        help="comma list of controller architectures: paper (72 bi-LSTM FEM "
+                        "heads), default (the default preset's conv FEM) (default: %(default)s)")
     parser.add_argument("--h", type=_ints, default=None,
                         help="LSTM units to measure (default 16,32,64)")
     parser.add_argument("--n", type=_ints, default=None,
@@ -42,10 +46,23 @@ def _impls(text: str) -> list[str]:
     bad = [i for i in impls if i not in fused.IMPLS]
     if bad:
         raise ConfigError(f"--impl: unknown {bad}; known: {', '.join(fused.IMPLS)}")
-    if "kernel" in impls and not cpu_kernels.kernels_available():
-        print("bench: the C++ CPU kernels are unavailable here (no compiler?); skipping 'kernel'")
-        impls.remove("kernel")
+    if not cpu_kernels.kernels_available():
+        for name in set(impls) & set(fused.KERNEL_IMPLS):
+            print(f"bench: the C++ CPU kernels are unavailable here (no compiler?); "
+                  f"skipping {name!r}")
+            impls.remove(name)
     return impls
+
+
+def _archs(text: str) -> list[str]:
+    from jexo.bench.inputs import ARCHS
+    from jexo.errors import ConfigError
+
+    archs = [a for a in text.split(",") if a]
+    bad = [a for a in archs if a not in ARCHS]
+    if bad or not archs:
+        raise ConfigError(f"--arch: unknown {bad or text!r}; known: {', '.join(ARCHS)}")
+    return archs
 
 
 def _baselines(text: str) -> list[str]:
@@ -78,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         hs = args.h or ([32] if args.quick else [16, 32, 64])
         ns = args.n or ([32, 256] if args.quick else [32, 256, 1024])
         doc = run_latency(impls, hs, ns, timing=timing, baselines=_baselines(args.baselines),
-                          unroll=args.unroll, progress=progress)
+                          unroll=args.unroll, archs=_archs(args.arch), progress=progress)
     else:
         on_cpu = jax.default_backend() == "cpu"
         batches = args.batches or ([1, 16] if args.quick else

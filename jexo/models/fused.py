@@ -15,6 +15,11 @@ Same params, same signatures, same numbers (float32 tolerance) as ``fem_ensemble
 - ``"xla"`` (any backend, the GPU path): all 144 layer-1 input projections as ONE GEMM
   (every head sees the same window), the recurrence as one batched matmul per step over a
   (nets, H, 4H) weight stack with a configurable ``unroll``, all CPM first layers as one GEMM.
+- ``"pallas"`` (GPU; CPU only interpreted, for tests): ``"xla"`` with each bi-LSTM layer of
+  all heads as ONE Pallas kernel launch that keeps the state on chip for all T steps
+  (``jexo.models.pallas_lstm``) instead of a while loop of launches.
+- ``"fast"`` on a GPU: ``"xla"`` with bf16 GEMM operands (f32 accumulation and state)
+  and, for few windows, the recurrent matvec as a multiply-reduce XLA fuses with the gates.
 - ``"reference"``: ``jexo.models.ensemble`` itself (vmap of the single-net heads).
 - ``"auto"``: ``"kernel"`` on a CPU backend where it builds, else ``"xla"`` (never
   ``"fast"``: reduced precision is opted into).
@@ -36,11 +41,11 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jexo.models import cpu_kernels, ensemble
+from jexo.models import cpu_kernels, ensemble, pallas_lstm
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig, CPMParams
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig, FEMParams
 
-IMPLS = ("reference", "xla", "kernel", "fast", "auto")
+IMPLS = ("reference", "xla", "pallas", "kernel", "fast", "auto")
 KERNEL_IMPLS = ("kernel", "fast")  # the C++ CPU kernels
 
 
@@ -63,8 +68,16 @@ def _gates(z: Array, c: Array) -> tuple[Array, Array]:
 
 
 # ---- "xla": batched over windows B; the single window is B = 1 -------------------------
-def _bilstm_batch(proj: Array, w_rec: Array, unroll: int) -> Array:
-    """Recurrence of L = G * 2 nets over a batch: proj (G, 2, T, B, 4H) -> (G, T, B, 2H)."""
+SMALL_BATCH = 8  # windows up to which "fast" runs the recurrent matvec as a multiply-reduce
+
+
+def _bilstm_batch(proj: Array, w_rec: Array, unroll: int, dtype=None) -> Array:
+    """Recurrence of L = G * 2 nets over a batch: proj (G, 2, T, B, 4H) -> (G, T, B, 2H).
+
+    ``dtype`` (the "fast" GPU path): matmul operand type; for B <= SMALL_BATCH the matvec
+    becomes an elementwise multiply-reduce, which XLA fuses with the gates into one kernel
+    per step instead of a GEMM launch plus a fusion.
+    """
     heads, _, steps, batch, g4 = proj.shape
     hidden = g4 // 4
     w = w_rec.reshape(heads * 2, hidden, g4)
@@ -72,9 +85,17 @@ def _bilstm_batch(proj: Array, w_rec: Array, unroll: int) -> Array:
     xs = jnp.stack([proj[:, 0], proj[:, 1, ::-1]], axis=1).reshape(heads * 2, steps, batch, g4)
     xs = jnp.moveaxis(xs, 1, 0)
 
+    def matvec(h):
+        if dtype is None:
+            return jnp.einsum("lbk,lkz->lbz", h, w)
+        if batch <= SMALL_BATCH:
+            return jnp.sum(h[..., :, None] * w[:, None], axis=-2)
+        return jnp.einsum("lbk,lkz->lbz", h.astype(dtype), w.astype(dtype),
+                          preferred_element_type=jnp.float32)
+
     def body(carry, x):
         h, c = carry
-        h, c = _gates(x + jnp.einsum("lbk,lkz->lbz", h, w), c)
+        h, c = _gates(x + matvec(h), c)
         return (h, c), h
 
     zeros = jnp.zeros((heads * 2, batch, hidden), proj.dtype)
@@ -84,20 +105,43 @@ def _bilstm_batch(proj: Array, w_rec: Array, unroll: int) -> Array:
     return jnp.moveaxis(jnp.concatenate([fwd, bwd], axis=-1), 0, 1)  # (G, T, B, 2H)
 
 
-def _fem_batch(params: FEMParams, windows: Array, unroll: int) -> Array:
+def _mm(spec: str, a: Array, b: Array, dtype=None) -> Array:
+    """einsum in f32, or with ``dtype`` operands and f32 accumulation."""
+    if dtype is None:
+        return jnp.einsum(spec, a, b.astype(a.dtype))
+    if jax.default_backend() == "cpu":  # XLA-CPU has no bf16 x bf16 -> f32 dot: same numbers
+        a, b = (v.astype(dtype).astype(jnp.float32) for v in (a, b))
+        return jnp.einsum(spec, a, b)
+    return jnp.einsum(spec, a.astype(dtype), b.astype(dtype), preferred_element_type=jnp.float32)
+
+
+def _fem_head_out(p: FEMParams, y2: Array, members: int, features: int, dtype=None) -> Array:
+    """Dense ReLU + dense tanh on the last layer's states y2 (G, T, B, 2H) -> (B, M, F)."""
+    heads, steps, batch, width = y2.shape
+    w = p["dense"]["w"].reshape(heads, steps, width, -1)  # Keras time-major flatten
+    hid = jax.nn.relu(_mm("gtbk,gtkd->gbd", y2, w, dtype) + p["dense"]["b"][:, None])
+    out = jnp.tanh(jnp.einsum("gbd,gdo->gbo", hid, p["out"]["w"]) + p["out"]["b"][:, None])
+    return jnp.moveaxis(out[..., 0], 1, 0).reshape(batch, members, features)
+
+
+def _fem_batch(params: FEMParams, windows: Array, unroll: int, dtype=None) -> Array:
     members, features = params["out"]["b"].shape[:2]
     p = jax.tree_util.tree_map(_merge_heads, params)
     l1, l2 = p["lstm1"], p["lstm2"]
     # One GEMM for all G x 2 layer-1 projections: the window is shared by every head.
-    proj1 = jnp.einsum("btc,gdcz->gdtbz", windows, l1["w_in"]) + l1["b"][:, :, None, None]
-    y1 = _bilstm_batch(proj1, l1["w_rec"], unroll)  # (G, T, B, 2H)
-    proj2 = jnp.einsum("gtbi,gdiz->gdtbz", y1, l2["w_in"]) + l2["b"][:, :, None, None]
-    y2 = _bilstm_batch(proj2, l2["w_rec"], unroll)
-    heads, steps, batch, width = y2.shape
-    flat = jnp.moveaxis(y2, 2, 1).reshape(heads, batch, steps * width)  # Keras time-major
-    hid = jax.nn.relu(jnp.einsum("gbk,gkd->gbd", flat, p["dense"]["w"]) + p["dense"]["b"][:, None])
-    out = jnp.tanh(jnp.einsum("gbd,gdo->gbo", hid, p["out"]["w"]) + p["out"]["b"][:, None])
-    return jnp.moveaxis(out[..., 0], 1, 0).reshape(batch, members, features)
+    proj1 = _mm("btc,gdcz->gdtbz", windows, l1["w_in"], dtype) + l1["b"][:, :, None, None]
+    y1 = _bilstm_batch(proj1, l1["w_rec"], unroll, dtype)  # (G, T, B, 2H)
+    proj2 = _mm("gtbi,gdiz->gdtbz", y1, l2["w_in"], dtype) + l2["b"][:, :, None, None]
+    y2 = _bilstm_batch(proj2, l2["w_rec"], unroll, dtype)
+    return _fem_head_out(p, y2, members, features, dtype)
+
+
+def _fem_batch_pallas(params: FEMParams, windows: Array) -> Array:
+    """The bi-LSTM layers as one Pallas launch each (interpreted on a CPU backend)."""
+    members, features = params["out"]["b"].shape[:2]
+    p = jax.tree_util.tree_map(_merge_heads, params)
+    y2 = pallas_lstm.fem_bilstm(p, windows, interpret=jax.default_backend() == "cpu")
+    return _fem_head_out(p, y2, members, features)
 
 
 def fem_ensemble_apply_batch(params: FEMParams, windows: Array,
@@ -106,18 +150,31 @@ def fem_ensemble_apply_batch(params: FEMParams, windows: Array,
     return _fem_batch(params, windows, cfg.unroll)
 
 
+def _cpm_xla(params: CPMParams, features: Array, dtype=None) -> Array:
+    members, outputs = params["out"]["b"].shape[:2]
+    layers = _cpm_layers(params)
+    (w0, b0), rest = layers[0], layers[1:]
+    h = jax.nn.relu(_mm("ni,giw->gnw", features, w0, dtype) + b0[:, None])
+    for k, (w, b) in enumerate(rest):
+        if dtype is not None:
+            h = h.astype(dtype)  # bf16 activations: half the bytes between the GEMMs
+        h = _mm("gnk,gkw->gnw", h, w, dtype) + b[:, None]
+        h = jnp.tanh(h) if k == len(rest) - 1 else jax.nn.relu(h)
+    return h[..., 0].reshape(members, outputs, -1)
+
+
 def cpm_ensemble_apply_xla(params: CPMParams, features: Array,
                            cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
     """All CPM heads on (N, 12) -> (members, outputs, N); first layers fused into one GEMM."""
     del cfg  # inference reads no config field
-    members, outputs = params["out"]["b"].shape[:2]
-    layers = _cpm_layers(params)
-    (w0, b0), rest = layers[0], layers[1:]
-    h = jax.nn.relu(jnp.einsum("ni,giw->gnw", features, w0) + b0[:, None])
-    for k, (w, b) in enumerate(rest):
-        h = jnp.einsum("gnk,gkw->gnw", h, w) + b[:, None]
-        h = jnp.tanh(h) if k == len(rest) - 1 else jax.nn.relu(h)
-    return h[..., 0].reshape(members, outputs, -1)
+    return _cpm_xla(params, features)
+
+
+def cpm_ensemble_apply_xla_bf16(params: CPMParams, features: Array,
+                                cfg: CPMConfig = DEFAULT_CPM_CONFIG) -> Array:
+    """:func:`cpm_ensemble_apply_xla` with bf16 operands and activations, f32 accumulation."""
+    del cfg
+    return _cpm_xla(params, features, jnp.bfloat16)
 
 
 # ---- "kernel" / "fast": the C++ CPU kernels -------------------------------------------
@@ -191,10 +248,15 @@ def prepare_params(params, impl: str):
 # ---- single-window FEM with a vmap rule that switches to the batched layout ------------
 @functools.cache
 def _fem_single(kind: str, unroll: int) -> Callable[[FEMParams, Array], Array]:
+    def batch(params, windows):
+        if kind in KERNEL_IMPLS:  # all (window, head) items in one kernel call
+            return _fem_kernel(params, windows, kind == "fast")
+        if kind == "pallas":
+            return _fem_batch_pallas(params, windows)
+        return _fem_batch(params, windows, unroll, jnp.bfloat16 if kind == "xla_bf16" else None)
+
     def single(params, window):
-        if kind in KERNEL_IMPLS:
-            return _fem_kernel(params, window[None], kind == "fast")[0]
-        return _fem_batch(params, window[None], unroll)[0]
+        return batch(params, window[None])[0]
 
     fn = jax.custom_batching.custom_vmap(single)
 
@@ -207,9 +269,7 @@ def _fem_single(kind: str, unroll: int) -> Callable[[FEMParams, Array], Array]:
                 0 if window_batched else None))(params, window), True
         if not window_batched:
             window = jnp.broadcast_to(window, (axis_size, *window.shape))
-        if kind in KERNEL_IMPLS:  # all (window, head) items in one kernel call
-            return _fem_kernel(params, window, kind == "fast"), True
-        return _fem_batch(params, window, unroll), True
+        return batch(params, window), True
 
     return fn
 
@@ -250,6 +310,22 @@ def fem_ensemble_apply_xla(params: FEMParams, window: Array,
     if _is_conv(params):
         return ensemble.fem_ensemble_apply(params, window, cfg)
     return _fem_single("xla", cfg.unroll)(params, window)
+
+
+def fem_ensemble_apply_xla_bf16(params: FEMParams, window: Array,
+                                cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
+    """:func:`fem_ensemble_apply_xla` with bf16 GEMM operands (the "fast" GPU path)."""
+    if _is_conv(params):
+        return ensemble.fem_ensemble_apply(params, window, cfg)
+    return _fem_single("xla_bf16", cfg.unroll)(params, window)
+
+
+def fem_ensemble_apply_pallas(params: FEMParams, window: Array,
+                              cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> Array:
+    """:func:`fem_ensemble_apply_xla` with the bi-LSTM layers as Pallas kernels."""
+    if _is_conv(params):
+        return ensemble.fem_ensemble_apply(params, window, cfg)
+    return _fem_single("pallas", 1)(params, window)
 
 
 def fem_ensemble_apply_kernel(params: FEMParams, window: Array,
@@ -294,6 +370,10 @@ def ensemble_fns(impl: str = "auto"):
         return ensemble.fem_ensemble_apply, ensemble.cpm_ensemble_apply
     if impl == "kernel":
         return fem_ensemble_apply_kernel, cpm_ensemble_apply_kernel
-    if impl == "fast":
+    if impl == "fast" and jax.default_backend() == "cpu":
         return fem_ensemble_apply_fast, cpm_ensemble_apply_fast
+    if impl == "fast":
+        return fem_ensemble_apply_xla_bf16, cpm_ensemble_apply_xla_bf16
+    if impl == "pallas":
+        return fem_ensemble_apply_pallas, cpm_ensemble_apply_xla
     return fem_ensemble_apply_xla, cpm_ensemble_apply_xla
