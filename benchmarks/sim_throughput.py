@@ -28,6 +28,8 @@ def main(argv=None) -> int:
     parser.add_argument("--batches", default="256,1024,4096")
     parser.add_argument("--duration", type=float, default=2.0, help="simulated s per loop")
     parser.add_argument("--impl", default="jax", help="comma list of MJX backends")
+    parser.add_argument("--controller-impl", default="auto",
+                        help="ensemble impl of the controller (jexo.models.fused.IMPLS)")
     parser.add_argument("--samples", type=int, default=256, help="MC samples per step")
     parser.add_argument("--ticks-per-update", type=int, default=7)
     parser.add_argument("--model", default=None, help="artefact run dir (default: random)")
@@ -50,7 +52,11 @@ def main(argv=None) -> int:
     else:
         meta = ArtefactMeta()
         params = init_controller_params(jax.random.key(0), meta.fem, meta.cpm, meta.members)
-    controller = functools.partial(step, config=step_config(meta, n_samples=args.samples))
+    from jexo.models import fused
+
+    params = fused.prepare_params(params, args.controller_impl)
+    controller = functools.partial(step, config=step_config(
+        meta, n_samples=args.samples, impl=args.controller_impl))
     mesh = device_mesh()
     devices = jax.devices()
     records = []
@@ -98,7 +104,8 @@ def main(argv=None) -> int:
     out = {"device": [d.device_kind for d in devices], "platform": devices[0].platform,
            "jax": jax.__version__, "python": platform.python_version(),
            "duration_s": args.duration, "ticks_per_update": args.ticks_per_update,
-           "n_samples": args.samples, "members": meta.members, "fem_hidden": meta.fem.hidden,
+           "n_samples": args.samples, "controller_impl": args.controller_impl,
+           "members": meta.members, "fem_hidden": meta.fem.hidden,
            "records": records}
     with open(args.json, "w") as f:
         json.dump(out, f, indent=1)
