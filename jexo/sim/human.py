@@ -50,9 +50,10 @@ numbers place a wearer between today's healthy self-willed walker and a weak, gu
   locomotor adaptation (split-belt treadmill, Reisman et al. 2005, J Neurophysiol 94,
   2403-2415: tens of strides) correspond to g of about 0.05-0.3: g = 1 is the upper end.
   Because the stride length on a treadmill is fixed by the belt speed times the stride
-  time, a wearer whose intent takes longer steps slows their cadence: at each heel strike
-  the own gait's clock runs at ``l_own / l_intent`` (the ratio of the landing step lengths of
-  the own and the adapted intent, by forward kinematics), clipped to [0.5, 2].
+  time, a wearer guided to longer steps slows their cadence: at each heel strike the own
+  gait's clock rate moves half-way to ``l_own / l_exo`` (the landing step lengths of the own
+  gait and of the exo's reference at that moment, by forward kinematics), within [0.5, 2];
+  the longer stance then carries the trailing foot further back on the belt.
 """
 
 from __future__ import annotations
@@ -65,9 +66,11 @@ import jax.numpy as jnp
 from jexo.data.kinematics import relative_foot_position
 from jexo.x2_constants import K_S
 
-ADAPT_BINS = 20  # phase bins of the intent offset (5 % of the cycle each)
+ADAPT_BINS = 50  # phase bins of the intent offset (2 % of the cycle each, as gait norms)
 LEGS = (0, 1, 0, 1)  # the leg of each joint in JOINTS order
 CLOCK_LIMITS = (0.5, 2.0)  # the own gait's clock rate stays within these
+MAX_LEARNING_RATE = 1.0  # per stride, at guidance 1 (module docstring)
+CLOCK_RELAXATION = 0.5  # share of the step-length ratio's change taken per heel strike
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +174,11 @@ def _periodic(table, phase):
     return table[rows, i0] * (1.0 - w) + table[rows, (i0 + 1) % bins] * w
 
 
+def _smooth(table):
+    """A [1, 2, 1] / 4 circular smoothing along the phase bins."""
+    return 0.25 * jnp.roll(table, 1, -1) + 0.5 * table + 0.25 * jnp.roll(table, -1, -1)
+
+
 def _derivative(table):
     """Central difference of periodic (4, B) tables per % of the cycle."""
     step = 100.0 / table.shape[-1]
@@ -185,50 +193,61 @@ def adapted_intent(state: Adaptation, q_own, dq_own, ddq_own, phase, phase_rate)
     """
     legs = jnp.asarray(LEGS)
     ph, rate = phase[legs], phase_rate[legs] * state.rate
-    d1 = _derivative(state.offset)
-    d2 = _derivative(d1)
+    # Derivatives from a smoothed copy: the table is piecewise linear, its second
+    # difference would be spikes (the feedforward would jerk).
+    d1 = _derivative(_smooth(state.offset))
+    d2 = _derivative(_smooth(d1))
     q = q_own + _periodic(state.offset, ph)
     dq = dq_own * state.rate + _periodic(d1, ph) * rate
     ddq = ddq_own * state.rate**2 + _periodic(d2, ph) * rate**2
     return q, dq, ddq
 
 
-def adapt(state: Adaptation, tau_int, engaged, phase, guidance, q_own, trunk, thigh_m,
-          shank_m, tick_s) -> Adaptation:
+def adapt(state: Adaptation, tau_int, engaged, swing, phase, guidance, theta_d, q_own, trunk,
+          thigh_m, shank_m, tick_s, cadence: bool = True) -> Adaptation:
     """One tick of the guided wearer: feel the exo, and at a heel strike update the intent.
 
     ``engaged``: the exo's impedance is on (only then is there anything to feel);
+    ``swing`` (2,) in [0, 1]: how unloaded each leg is (1 = in swing; the error of a loaded
+    leg is not learned from: its posture is held by the ground and the harness, and an error
+    nobody can remove would only wind the offset up);
     ``phase`` (2,) is the own gait phase at this tick [%]; a leg's heel strike is its phase
-    wrapping around. ``q_own``, ``trunk`` give the own gait's pose for the step-length ratio;
-    ``thigh_m``, ``shank_m`` the wearer's segment lengths.
+    wrapping around. ``theta_d`` (the exo's reference now) and ``q_own`` (the own gait
+    now), with the ``trunk`` pitch and the segment lengths ``thigh_m``, ``shank_m``, give the
+    landing step length the exo asks for and the own one, for the treadmill cadence
+    (``cadence=False`` keeps the own cadence: for an exo whose reference runs on a fixed
+    clock).
     """
     legs = jnp.asarray(LEGS)
     bins = state.offset.shape[-1]
     k_s = jnp.asarray(K_S, tau_int.dtype)
     felt = -tau_int / k_s  # the exo's pull on each joint, in radians of nominal stiffness
     node = jnp.round(phase[legs] / 100.0 * bins).astype(jnp.int32) % bins
-    hot = jnp.zeros_like(state.error_sum).at[jnp.arange(4), node].set(
-        engaged.astype(state.error_sum.dtype))
+    weight = engaged.astype(state.error_sum.dtype) * swing[legs]
+    hot = jnp.zeros_like(state.error_sum).at[jnp.arange(4), node].set(weight)
     error_sum = state.error_sum + hot * felt[:, None]
     error_count = state.error_count + hot
 
     strike = phase < state.prev_phase - 50.0  # (2,) the own phase wrapped: heel strike
     joint_strike = strike[legs][:, None]
-    mean = error_sum / jnp.maximum(error_count, 1.0)
-    step = guidance * jnp.where(error_count > 0, mean, 0.0)
-    step = 0.25 * jnp.roll(step, 1, -1) + 0.5 * step + 0.25 * jnp.roll(step, -1, -1)
+    mean = error_sum / jnp.maximum(error_count, 1e-6)
+    # Bins seen only at the edge of swing learn in proportion (count < one tick).
+    share = jnp.clip(error_count, 0.0, 1.0)
+    step = MAX_LEARNING_RATE * guidance * share * mean
+    step = _smooth(step)  # a learning update must not excite what the wearer cannot follow
     offset = jnp.where(joint_strike, state.offset + step, state.offset)
     error_sum = jnp.where(joint_strike, 0.0, error_sum)
     error_count = jnp.where(joint_strike, 0.0, error_count)
 
-    # Cadence: the landing leg's step length, own gait vs adapted intent.
-    q_int = q_own + _periodic(offset, phase[legs])
+    # Cadence: the landing leg's step length, own gait vs the exo's reference.
     own = relative_foot_position(*q_own[jnp.array([0, 2, 1, 3])], trunk, thigh_m, shank_m)[0]
-    new = relative_foot_position(*q_int[jnp.array([0, 2, 1, 3])], trunk, thigh_m, shank_m)[0]
+    new = relative_foot_position(*theta_d[jnp.array([0, 2, 1, 3])], trunk, thigh_m,
+                                 shank_m)[0]
     landing = jnp.where(strike[0], 1.0, -1.0)  # left lands: l = x_l - x_r
     l_own, l_new = landing * own, landing * new
     ratio = jnp.where((l_own > 0.03) & (l_new > 0.03), l_own / jnp.maximum(l_new, 1e-3), 1.0)
-    rate = jnp.where(jnp.any(strike), jnp.clip(ratio, *CLOCK_LIMITS), state.rate)
-    rate = jnp.where(guidance > 0, rate, 1.0)
+    target = state.rate + CLOCK_RELAXATION * (jnp.clip(ratio, *CLOCK_LIMITS) - state.rate)
+    rate = jnp.where(jnp.any(strike) & engaged, target, state.rate)
+    rate = jnp.where((guidance > 0) & cadence, rate, 1.0)
     return Adaptation(offset, error_sum, error_count, state.lag + (rate - 1.0) * tick_s, rate,
                       phase, state.strides + strike.astype(state.strides.dtype))

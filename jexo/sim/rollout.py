@@ -75,6 +75,7 @@ class RolloutConfig:
     harness: HarnessConfig = HarnessConfig()
     limits: SafetyLimits = SafetyLimits()
     friction_compensation: float = 1.0  # share of the X2's joint friction the exo cancels
+    treadmill_cadence: bool = True  # a guided wearer's cadence follows their step length
     record: bool = True  # keep per-update traces (for plots); metrics are always kept
     timestep_s: float = 0.001  # must equal x2.xml's option timestep
 
@@ -260,8 +261,9 @@ def rollout(model: mjx.Model, params, cond: Condition, *, controller: Controller
             pelvis_drop=root[1] - planned[1], trunk=root[2],
             finite=jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)),
             foot_load=foot_load))
-        wearer = adapt(wearer, tau_int, engaged, phase, guidance, q_own, gait_path[2],
-                       thigh_m, shank_m, cfg.tick_s)
+        swing = 1.0 - jnp.clip(foot_load / cfg.wearer.full_load_n, 0.0, 1.0)
+        wearer = adapt(wearer, tau_int, engaged, swing, phase, guidance, ref.theta_d, q_own,
+                       gait_path[2], thigh_m, shank_m, cfg.tick_s, cfg.treadmill_cadence)
         carry = (d, window, filled, sample, ref, fallback, acc, tick_i + 1, wearer)
         return carry, (tau_int, tau_int * dq, foot_load, root, q_int, q_own)
 
