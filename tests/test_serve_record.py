@@ -7,6 +7,8 @@ before the kill (exactly, to the logged precision), and ``jexo replay`` reproduc
 references the client received.
 """
 
+import contextlib
+import io
 import json
 import math
 import re
@@ -165,6 +167,10 @@ def test_replay_notices_a_reference_that_was_not_what_the_controller_gives(
     assert report["max_abs_diff"]["theta_d"] == pytest.approx(1e-3, rel=1e-3)
     assert report["worst_row"]["theta_d"] == 250
     assert main(["replay", str(tampered), "--quiet"]) == 1
+    listing = io.StringIO()
+    with contextlib.redirect_stdout(listing):
+        assert main(["replay", "--list", str(tmp_path)]) == 0
+    assert directory.name in listing.getvalue() and " 260 " in listing.getvalue()
 
 
 def row(seq, t, values, restart=False):
@@ -200,14 +206,15 @@ def test_recorder_segments_where_the_log_format_needs_them(tmp_path, monkeypatch
     assert len(read_trial(directory / "samples_000.csv").time) == 50
 
 
-def test_serve_refuses_before_recording_anything(run_dir, tmp_path, capsys):
+def test_serve_refuses_before_recording_anything(run_dir, tmp_path):
     sessions = tmp_path / "sessions"
-    assert main(["serve", "--model", str(run_dir), "--host", "0.0.0.0", "--port", "0",
-                 "--ui-port", "0", "--sessions", str(sessions)]) == 2
-    assert "needs a peer" in capsys.readouterr().err
-    assert main(["serve", "--model", str(run_dir), "--port", "0", "--ui-port", "0",
-                 "--sessions", str(sessions), "--trial-condition", "jogging"]) == 2
-    assert "trial_condition" in capsys.readouterr().err
+    for extra, message in ((["--host", "0.0.0.0"], "needs a peer"),
+                           (["--trial-condition", "jogging"], "trial_condition")):
+        done = subprocess.run(
+            [sys.executable, "-m", "jexo.cli", "serve", "--model", str(run_dir), "--port", "0",
+             "--ui-port", "0", "--sessions", str(sessions), *extra],
+            capture_output=True, text=True, timeout=300)
+        assert done.returncode == 2 and message in done.stderr, done.stderr
     assert not sessions.exists() or not any(sessions.iterdir())
 
 

@@ -264,6 +264,9 @@ def test_serve_command_announces_loopback_and_stops_on_sigterm(tmp_path, log_sam
             assert client.exchange(next(log_samples())).status_name == "window_filling"
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=20) == 0
+        (session,) = (tmp_path / "sessions").iterdir()  # recorded, and closed cleanly
+        info = json.loads((session / "session.json").read_text())
+        assert info["rows"] == 1 and "ended_utc" in info
     finally:
         process.kill()
         process.communicate()

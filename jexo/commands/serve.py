@@ -78,11 +78,6 @@ def run(args) -> int:
     from jexo.serve.server import JexoServer, load_realtime
     from jexo.serve.session import Session
 
-    handler = logging.StreamHandler()  # jexo's own log (therapist changes) at INFO
-    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
-    logging.getLogger("jexo").addHandler(handler)
-    logging.getLogger("jexo").setLevel(logging.INFO)
-    logging.getLogger("jexo").propagate = False  # libraries may configure the root logger
     if args.step_every < 1:
         raise ConfigError(f"--step-every must be >= 1, got {args.step_every}")
     for name in ("ramp_cm_s", "ramp_phase_pct_s"):
@@ -120,6 +115,12 @@ def run(args) -> int:
         except BaseException:
             server.stop()
             raise
+    # jexo's own log (therapist changes, page events) at INFO, set up only once serving.
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
+    logging.getLogger("jexo").addHandler(handler)
+    logging.getLogger("jexo").setLevel(logging.INFO)
+    logging.getLogger("jexo").propagate = False  # libraries may configure the root logger
     # A thread that wants the GIL (the UDP loop, after its step) waits at most this long
     # for another (the recorder formatting a flush, the page's stream): 0.5 ms, not 5 ms.
     sys.setswitchinterval(5e-4)
