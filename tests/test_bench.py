@@ -75,3 +75,27 @@ def test_bench_throughput_rows(tmp_path):
 def test_unknown_impl_is_a_user_error(capsys):
     assert main(["bench", "latency", "--impl", "warp9", "--baselines", "none"]) == 2
     assert "unknown" in capsys.readouterr().err
+
+
+def test_accuracy_mc_composition_is_the_step_itself():
+    """The accuracy bench's MC step from given draws equals ``step`` with the same draws."""
+    import jax
+    import numpy as np
+
+    from jexo.bench.accuracy import QUANTITIES, mc_step_from_draws
+    from jexo.models.artefact import init_controller_params
+    from jexo.models.cpm import CPMConfig
+    from jexo.models.fem import FEMConfig
+    from jexo.propagate.command import neutral_command
+    from jexo.propagate.step import StepConfig, step
+
+    cfg = StepConfig(n_samples=16, impl="reference", fem=FEMConfig(hidden=4, dense=8),
+                     cpm=CPMConfig(widths=(8, 4)))
+    params = init_controller_params(jax.random.PRNGKey(1), cfg.fem, cfg.cpm, members=2)
+    window = 0.3 * jax.random.normal(jax.random.PRNGKey(2), (30, 15))
+    key = jax.random.PRNGKey(3)
+    eps = jax.random.normal(key, (16, 12))
+    got = mc_step_from_draws(params, window, neutral_command(), eps, cfg)
+    want = step(params, window, neutral_command(), key, config=cfg)._asdict()
+    for q in QUANTITIES:
+        np.testing.assert_allclose(got[q], want[q], rtol=1e-6, atol=1e-7)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "benchmark the controller step (latency vs h and N, stages, batched throughput)"
+HELP = ("benchmark the controller step (latency vs h and N, stages, batched throughput, "
+        "accuracy of each impl against float64)")
 
 
 def _ints(text: str) -> list[int]:
@@ -12,7 +13,8 @@ def _ints(text: str) -> list[int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("what", choices=("latency", "throughput"), help="what to measure")
+    parser.add_argument("what", choices=("latency", "throughput", "accuracy"),
+                        help="what to measure")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON here")
     parser.add_argument("--quick", action="store_true",
                         help="few repeats, h=32 and N=32,256 only (smoke test)")
@@ -91,6 +93,15 @@ def run(args: argparse.Namespace) -> int:
                     warmup=timing.warmup)
     impls = _impls(args.impl)
     progress = lambda text: print(f"  {text} ...", flush=True)  # noqa: E731
+    if args.what == "accuracy":
+        from jexo.bench.accuracy import format_accuracy, measure_accuracy
+
+        doc = measure_accuracy(impls, _archs(args.arch), n=(args.n or [256])[0],
+                               h=(args.h or [32])[0], progress=progress)
+        if args.json:
+            write_json(doc, args.json)
+        print(format_accuracy(doc))
+        return 0
     if args.what == "latency":
         hs = args.h or ([32] if args.quick else [16, 32, 64])
         ns = args.n or ([32, 256] if args.quick else [32, 256, 1024])
