@@ -162,6 +162,90 @@ def test_training_epochs_reduce_every_nets_validation_loss(trainer):
     assert np.all(np.asarray(state.best_loss) < 0.6 * first)
 
 
+def test_multi_output_stacked_step_equals_sequential_member_steps():
+    """The default design's trainer: one net per member, all K targets, mean MSE over K."""
+    from functools import partial
+
+    from jexo.models.ensemble import fem_ensemble_init
+    from jexo.models.fem import FEMConfig
+    from jexo.models.fem_conv import conv_fem_apply
+
+    cfg = FEMConfig(arch="conv", conv_widths=(4, 3), conv_kernel=3, conv_dilations=(1, 2),
+                    dense=5, noise_std=0.0)
+    apply = partial(conv_fem_apply, cfg=cfg)
+    opt = optax.adam(1e-2)
+    trainer = make_ensemble_trainer(apply, opt, patience=2, multi_output=True, targets=12)
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(M, B, 30, 15)).astype(np.float32)
+    y = rng.uniform(-0.8, 0.8, size=(M, B, 12)).astype(np.float32)
+    w = (rng.random((M, B)) < 0.7).astype(np.float32)
+    params = fem_ensemble_init(jax.random.key(0), cfg, M)
+    state = trainer.init(params)
+    assert state.active.shape == (M, 1) and state.best_columns.shape == (M, 12)
+    for _ in range(3):
+        state, loss = trainer.update(state, x, y, w, jax.random.key(1))
+    assert loss.shape == (M, 1)
+
+    def ref_loss(p, xs, ys, ws):  # window by window, mean over the 12 targets
+        preds = jnp.stack([apply(p, xs[i]) for i in range(B)])
+        return jnp.sum(ws * jnp.mean((preds - ys) ** 2, axis=1)) / jnp.sum(ws)
+
+    ref_step = jax.jit(lambda p, s, xs, ys, ws: (lambda g: (
+        optax.apply_updates(p, opt.update(g, s, p)[0]), opt.update(g, s, p)[1]))(
+        jax.grad(ref_loss)(p, xs, ys, ws)))
+    for m in range(M):
+        p = jax.tree.map(lambda a, m=m: a[m], params)
+        s = opt.init(p)
+        for _ in range(3):
+            p, s = ref_step(p, s, x[m], y[m], w[m])
+        got = jax.tree.map(lambda a, m=m: a[m], state.params)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(p), strict=True):
+            np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6)
+    # Early stopping judges a member on its mean over the columns, keeps the columns.
+    val = jnp.asarray(np.linspace(0.1, 0.9, M * 12).reshape(M, 12), jnp.float32)
+    after = trainer.end_epoch(state, val)
+    np.testing.assert_allclose(np.asarray(after.best_loss)[:, 0], np.asarray(val).mean(1),
+                               rtol=1e-6)
+    np.testing.assert_allclose(after.best_columns, val)
+
+
+def test_training_on_a_tiny_cohort_reduces_the_feature_error_of_both_designs():
+    """Toy gait of 4 subjects: the FEM stage, as ``train_controller`` runs it, brings the
+    validation users' feature error well below the untrained ensemble's, for the default
+    design (multi-output conv) and the paper's (72-style bi-LSTM heads, batched layout)."""
+    from functools import partial
+
+    from jexo.models.ensemble import fem_ensemble_apply, fem_ensemble_init
+    from jexo.models.fem import FEMConfig, fem_apply
+    from jexo.models.fem_batched import fem_members_apply_noisy
+    from jexo.models.fem_conv import conv_fem_apply
+    from jexo.models.normalization import fit_channel_normalizer, fit_range_scaler
+    from jexo.names import FEATURES
+    from jexo.train.config import OptimConfig, preset
+    from jexo.train.fit import _train_stage
+
+    data = toy_dataset(n_subjects=4, seconds=20.0)
+    train, val = data.subject < 2, data.subject >= 2
+    norm = fit_channel_normalizer(data.windows[train])
+    scale = fit_range_scaler(data.features[train], FEATURES)
+    x, y = (np.asarray(norm.normalize(data.windows)), np.asarray(scale.normalize(data.features)))
+    mask = np.stack([data.subject[train] == 0, data.subject[train] == 1])
+    for cfg in (preset("tiny").fem, FEMConfig(hidden=4, dense=8)):
+        conv = cfg.arch == "conv"
+        init = fem_ensemble_init(jax.random.key(0), cfg, 2, len(FEATURES))
+        params, _ = _train_stage(
+            "FEM", FEATURES, partial(conv_fem_apply if conv else fem_apply, cfg=cfg), init,
+            OptimConfig(learning_rate=1e-2, batch_size=64, max_epochs=8, patience=8,
+                        max_steps_per_epoch=6), x[train], y[train], mask, x[val], y[val],
+            jax.random.key(1), progress=False, log=[], multi_output=conv,
+            members_apply=None if conv else partial(fem_members_apply_noisy,
+                                                    noise_std=cfg.noise_std))
+        predict = jax.jit(jax.vmap(lambda p, w, c=cfg: fem_ensemble_apply(p, w, c).mean(0),
+                                   in_axes=(None, 0)))
+        before, after = (np.mean(np.abs(predict(p, x[val]) - y[val])) for p in (init, params))
+        assert after < 0.5 * before, (cfg.arch, before, after)
+
+
 def test_augmentation_interpolates_between_conditions_only():
     rng = np.random.default_rng(4)
     n = 200
