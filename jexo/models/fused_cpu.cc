@@ -86,7 +86,23 @@ class Helpers {
 
  private:
   explicit Helpers(int n) : threads_(std::max(0, n)) {
-    for (int i = 0; i < threads_; ++i) std::thread([this] { Loop(); }).detach();
+    for (int i = 0; i < threads_; ++i) std::thread([this, i] { Pin(i); Loop(); }).detach();
+  }
+  // JEXO_PIN_THREADS=1: helper i stays on the (i+1)-th allowed core, so that on a quiet
+  // machine its weights' cache lines stay where it runs (off by default: on a shared,
+  // loaded machine a pinned thread cannot move away from a busy core).
+  static void Pin(int i) {
+    const char* env = std::getenv("JEXO_PIN_THREADS");
+    if (env == nullptr || env[0] != '1') return;
+    cpu_set_t allowed, one;
+    if (sched_getaffinity(0, sizeof(allowed), &allowed) != 0) return;
+    std::vector<int> cores;
+    for (int c = 0; c < CPU_SETSIZE; ++c)
+      if (CPU_ISSET(c, &allowed)) cores.push_back(c);
+    if (cores.empty()) return;
+    CPU_ZERO(&one);
+    CPU_SET(cores[(i + 1) % cores.size()], &one);
+    sched_setaffinity(0, sizeof(one), &one);  // 0: the calling (helper) thread
   }
   void Loop() {
     uint64_t seen = 0;
@@ -618,42 +634,45 @@ void PackVnni(const float* w, int64_t k_dim, int64_t n_dim, uint16_t* out) {
     }
 }
 
-// CNT C tiles (16 x 16 f32 each, tiles 0..CNT-1) of one 16-row block: A (16, Kp) bf16 in
-// tile 4, B tiles in 5; then stored to c (row stride ldc floats).
-template <int CNT>
-void AmxBlock(const uint16_t* a, int64_t kp, const uint16_t* bp, int64_t np, float* c,
-              int64_t ldc) {
-  // B tiles rotate over 5, 6, 7: reloading one tile register would wait for the product
-  // that still reads it.
+// Two 16-row blocks (A tiles 4, 5) times NT 16-column tiles (B tiles 6, 7) -> C tiles
+// 0..3, the 2x2 register blocking: every A and B tile load feeds two products.
+template <int NT>
+void AmxBlock2(const uint16_t* a, int64_t kp, const uint16_t* bp, int64_t np, float* c,
+               int64_t ldc) {
   _tile_zero(0);
-  if constexpr (CNT > 1) _tile_zero(1);
-  if constexpr (CNT > 2) _tile_zero(2);
-  if constexpr (CNT > 3) _tile_zero(3);
+  _tile_zero(1);
+  if constexpr (NT > 1) {
+    _tile_zero(2);
+    _tile_zero(3);
+  }
   const int64_t ldb = np * 4;  // bytes per packed row (Np columns x 2 bf16)
   for (int64_t k = 0; k < kp; k += 32) {
     _tile_loadd(4, a + k, kp * 2);
+    _tile_loadd(5, a + 16 * kp + k, kp * 2);
     const uint16_t* b = bp + (k / 2) * np * 2;
-    _tile_loadd(5, b, ldb);
-    if constexpr (CNT > 1) _tile_loadd(6, b + 32, ldb);
-    if constexpr (CNT > 2) _tile_loadd(7, b + 64, ldb);
-    _tile_dpbf16ps(0, 4, 5);
-    if constexpr (CNT > 1) _tile_dpbf16ps(1, 4, 6);
-    if constexpr (CNT > 2) _tile_dpbf16ps(2, 4, 7);
-    if constexpr (CNT > 3) {
-      _tile_loadd(5, b + 96, ldb);
-      _tile_dpbf16ps(3, 4, 5);
+    _tile_loadd(6, b, ldb);
+    if constexpr (NT > 1) _tile_loadd(7, b + 32, ldb);
+    _tile_dpbf16ps(0, 4, 6);
+    _tile_dpbf16ps(1, 5, 6);
+    if constexpr (NT > 1) {
+      _tile_dpbf16ps(2, 4, 7);
+      _tile_dpbf16ps(3, 5, 7);
     }
   }
   _tile_stored(0, c, ldc * 4);
-  if constexpr (CNT > 1) _tile_stored(1, c + 16, ldc * 4);
-  if constexpr (CNT > 2) _tile_stored(2, c + 32, ldc * 4);
-  if constexpr (CNT > 3) _tile_stored(3, c + 48, ldc * 4);
+  _tile_stored(1, c + 16 * ldc, ldc * 4);
+  if constexpr (NT > 1) {
+    _tile_stored(2, c + 16, ldc * 4);
+    _tile_stored(3, c + 16 * ldc + 16, ldc * 4);
+  }
 }
 
-// f32 rows (16, n) + bias, ReLU -> bf16 rows (16, Kp_next) zero padded, and f32 rows (16, np).
+constexpr int kAmxRows = 32;  // rows per pass: two 16-row tiles
+
+// f32 rows (32, n) + bias, ReLU -> bf16 rows (32, Kp_next) zero padded, and f32 rows (32, np).
 void Epilogue(float* c, int64_t np, int64_t n_dim, const float* bias, uint16_t* a_next,
               int64_t kp_next) {
-  for (int r = 0; r < 16; ++r) {
+  for (int r = 0; r < kAmxRows; ++r) {
     float* cr = c + r * np;
     for (int64_t j = 0; j < kp_next; j += 32) {
       __m512 v[2];
@@ -686,9 +705,9 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
     widest = std::max({widest, RoundUp(widths[l], 32), RoundUp(widths[l + 1], 32)});
   }
   packed.resize(total);
-  abuf.resize(2 * 16 * widest);
-  cbuf.resize(16 * widest);
-  out16.resize(16 * widths[layers]);
+  abuf.resize(2 * kAmxRows * widest);
+  cbuf.resize(kAmxRows * widest);
+  out16.resize(kAmxRows * widths[layers]);
   for (int64_t l = 0; l + 1 < layers; ++l)
     PackVnni(ws[l] + g * widths[l] * widths[l + 1], widths[l], widths[l + 1],
              packed.data() + offsets[l]);
@@ -696,11 +715,11 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
   for (int t = 0; t < 8; ++t) cfg.rows[t] = 16, cfg.colsb[t] = 64;
   _tile_loadconfig(&cfg);
   const int64_t out = widths[layers];
-  for (int64_t r0 = 0; r0 < rows; r0 += 16) {
-    const int64_t n = std::min<int64_t>(16, rows - r0);
+  for (int64_t r0 = 0; r0 < rows; r0 += kAmxRows) {
+    const int64_t n = std::min<int64_t>(kAmxRows, rows - r0);
     uint16_t* a = abuf.data();
     const int64_t kp0 = RoundUp(in, 32);
-    for (int64_t r = 0; r < 16; ++r)
+    for (int64_t r = 0; r < kAmxRows; ++r)
       for (int64_t j = 0; j < kp0; j += 32) {
         __m512 v[2];
         for (int s = 0; s < 2; ++s) {
@@ -714,16 +733,11 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
     for (int64_t l = 0; l + 1 < layers; ++l) {
       const int64_t kp = RoundUp(widths[l], 32), np = RoundUp(widths[l + 1], 16);
       const uint16_t* bp = packed.data() + offsets[l];
-      for (int64_t t = 0; t < np / 16; t += 4) {
-        const int64_t cnt = std::min<int64_t>(4, np / 16 - t);
-        const uint16_t* b = bp + t * 32;
-        float* c = cbuf.data() + t * 16;
-        if (cnt == 4) AmxBlock<4>(a, kp, b, np, c, np);
-        else if (cnt == 3) AmxBlock<3>(a, kp, b, np, c, np);
-        else if (cnt == 2) AmxBlock<2>(a, kp, b, np, c, np);
-        else AmxBlock<1>(a, kp, b, np, c, np);
+      for (int64_t t = 0; t < np / 16; t += 2) {
+        if (np / 16 - t >= 2) AmxBlock2<2>(a, kp, bp + t * 32, np, cbuf.data() + t * 16, np);
+        else AmxBlock2<1>(a, kp, bp + t * 32, np, cbuf.data() + t * 16, np);
       }
-      uint16_t* a_next = abuf.data() + ((l + 1) % 2) * 16 * widest;
+      uint16_t* a_next = abuf.data() + ((l + 1) % 2) * kAmxRows * widest;
       Epilogue(cbuf.data(), np, widths[l + 1], bs[l] + g * widths[l + 1], a_next,
                RoundUp(widths[l + 1], 32));
       a = a_next;
@@ -731,19 +745,23 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
     // Last layer in f32 on the last hidden layer's f32 rows (cbuf, row stride np).
     const int64_t k_last = widths[layers - 1];
     const float* w_last = ws[layers - 1] + g * k_last * out;
-    if (out == 1 && k_last <= 16) {  // the usual 16 -> 1: one vector of 16 row results
+    if (out == 1 && k_last <= 16) {  // the usual 16 -> 1: vectors of 16 row results
       const __mmask16 m = static_cast<__mmask16>((1u << k_last) - 1);
       const __m512 wv = _mm512_maskz_loadu_ps(m, w_last);
-      alignas(64) float dots[16];
-      for (int r = 0; r < 16; ++r)
-        dots[r] = _mm512_reduce_add_ps(_mm512_maskz_mul_ps(m, _mm512_loadu_ps(
-            cbuf.data() + r * 16), wv));
-      const __m512 v = TanhV(_mm512_add_ps(_mm512_load_ps(dots),
-                                           _mm512_set1_ps(bs[layers - 1][g])));
-      _mm512_mask_storeu_ps(y + r0, static_cast<__mmask16>((1u << n) - 1), v);
+      for (int64_t half = 0; half * 16 < n; ++half) {
+        alignas(64) float dots[16];
+        for (int r = 0; r < 16; ++r)
+          dots[r] = _mm512_reduce_add_ps(_mm512_maskz_mul_ps(m, _mm512_loadu_ps(
+              cbuf.data() + (half * 16 + r) * 16), wv));
+        const __m512 v = TanhV(_mm512_add_ps(_mm512_load_ps(dots),
+                                             _mm512_set1_ps(bs[layers - 1][g])));
+        const int64_t left = std::min<int64_t>(16, n - half * 16);
+        _mm512_mask_storeu_ps(y + r0 + half * 16,
+                              static_cast<__mmask16>((1u << left) - 1), v);
+      }
     } else {
-      Gemm(cbuf.data(), RoundUp(k_last, 16), 16, w_last, bs[layers - 1] + g * out, k_last, out,
-           out16.data(), out, kTanh);
+      Gemm(cbuf.data(), RoundUp(k_last, 16), kAmxRows, w_last, bs[layers - 1] + g * out, k_last,
+           out, out16.data(), out, kTanh);
       std::memcpy(y + r0 * out, out16.data(), n * out * sizeof(float));
     }
   }
