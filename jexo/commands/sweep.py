@@ -3,8 +3,12 @@
 SPEC (``--grid``): ``;``-separated ``factor=v1,v2,...`` items, every combination is run;
 with ``random=N`` factors may be ``lo:hi`` ranges sampled for N conditions. Factors: speed,
 clearance, step_length, step_velocity (operator-set, both legs; m, m/s), phase_advance (%),
-k_scale, d_scale, closed (0/1), subject / subjects=N, mc; scalars duration (s), seed.
-Example: ``--grid "clearance=0.06,0.10,0.14;subjects=4;duration=6"`` (see jexo.sim.sweep).
+k_scale, d_scale, closed (0/1), strength and guidance of the wearer (0..1), terrain (level,
+ramp_up, ramp_down, stairs_up, stairs_down), subject / subjects=N, mc; scalars duration (s),
+seed. Example: ``--grid "clearance=0.06,0.10,0.14;guidance=0,1;subjects=4;duration=12"``
+(see jexo.sim.sweep). Every row also holds the command tracking of jexo.sim.tracking: the
+stride features the wearer walked (after 5 settling strides), the exo reference's, the
+wearer's own, and the error to the command.
 """
 
 from __future__ import annotations
@@ -60,12 +64,15 @@ def run(args) -> int:
     plots.plot_kinematics_by_setting(result.trace, labels, out / "kinematics.png",
                                      title=args.grid)
     plots.plot_power_cycle(result.trace, out / "power_cycle.png")
+    plots.plot_commanded_vs_realized(rows, out / "commanded_vs_realized.png", title=args.grid)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
-    keys = ("power_hip", "power_knee", "rom_hip", "rom_knee", "fell")
+    keys = ("power_hip", "power_knee", "rom_hip", "rom_knee", "fell", "realized_step_length",
+            "realized_step_clearance", "realized_step_velocity", "stair_height_error_max")
     print(" | ".join(["condition".ljust(30), *keys]))
     for label, row in zip(labels, rows, strict=True):
-        print(" | ".join([label[:30].ljust(30), *(f"{row[k]:.3g}" for k in keys)]))
+        print(" | ".join([label[:30].ljust(30),
+                          *(f"{row[k]:.3g}" if k in row else "-" for k in keys)]))
     print(f"wrote {paths['json']}, {paths['csv']}, {out / 'kinematics.png'}, "
-          f"{out / 'power_cycle.png'}")
+          f"{out / 'power_cycle.png'}, {out / 'commanded_vs_realized.png'}")
     return 0

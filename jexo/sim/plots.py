@@ -119,3 +119,66 @@ def plot_scenario(trace, segments: list[tuple[str, float, float]], path: str | P
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def plot_commanded_vs_realized(rows: list[dict], path: str | Path, title: str = ""):
+    """Realized (walked) and exo-reference features against the therapist's command.
+
+    One panel per commanded feature kind found in ``rows`` (the sweep or findings table with
+    :mod:`jexo.sim.tracking` columns); the diagonal is perfect tracking.
+    """
+    plt = _pyplot()
+    kinds = [k for k in ("step_length", "step_clearance", "step_velocity")
+             if any(np.isfinite(r.get(f"commanded_{k}", np.nan)) for r in rows)]
+    if not kinds:
+        kinds = ["step_length"]
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.8), squeeze=False)
+    for ax, kind in zip(axes[0], kinds, strict=True):
+        got = [r for r in rows if np.isfinite(r.get(f"commanded_{kind}", np.nan))]
+        cmd = np.array([r[f"commanded_{kind}"] for r in got])
+        jitter = (np.random.default_rng(0).random(len(cmd)) - 0.5) * 0.004
+        ax.plot(cmd + jitter, [r[f"realized_{kind}"] for r in got], "o", ms=3, alpha=0.6,
+                label="walked")
+        ax.plot(cmd - jitter, [r.get(f"reference_{kind}", np.nan) for r in got], "x", ms=3,
+                alpha=0.6, label="exo reference")
+        ax.plot(cmd, [r[f"intended_{kind}"] for r in got], ".", ms=2, color="0.6",
+                label="own intent")
+        lo = np.nanmin(np.r_[cmd, [r[f"realized_{kind}"] for r in got]]) if got else 0.0
+        hi = np.nanmax(np.r_[cmd, [r[f"realized_{kind}"] for r in got]]) if got else 1.0
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.6)
+        ax.set_xlabel(f"commanded {kind} [m or m/s]")
+        ax.set_ylabel(f"realized {kind}")
+        ax.legend(fontsize=7)
+    fig.suptitle(title or "command tracking (after the settling strides)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_findings(rows: list[dict], summary: dict, path: str | Path):
+    """Per-subject change of each finding's metric (high minus low setting), per speed."""
+    plt = _pyplot()
+    findings = summary["findings"]
+    fig, axes = plt.subplots(1, len(findings), figsize=(2.6 * len(findings), 3.6),
+                             squeeze=False)
+    speeds = summary["protocol"]["speeds"]
+    for ax, f in zip(axes[0], findings, strict=True):
+        low, high = f["values"]
+        scale = np.degrees(1.0) if f["metric"].startswith("rom") else 1.0
+        for i, speed in enumerate(speeds):
+            pick = {(r["subject"], r[f["factor"]]): r[f["metric"]] for r in rows
+                    if r["experiment"] == f["factor"] and r["speed"] == speed}
+            deltas = [(pick[(s, high)] - pick[(s, low)]) * scale
+                      for (s, v) in pick if v == low and (s, high) in pick]
+            x = i + (np.random.default_rng(i).random(len(deltas)) - 0.5) * 0.3
+            ax.plot(x, deltas, "o", ms=3, alpha=0.7)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_xticks(range(len(speeds)), [f"{s:g} m/s" for s in speeds])
+        ax.set_title(f"{f['metric']}: {f['holds']}/{f['n']}\n{f['factor']} {low}->{high}",
+                     fontsize=8)
+        ax.set_ylabel(f"change [{f['unit'] or '-'}]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

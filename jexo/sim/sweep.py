@@ -234,6 +234,13 @@ def run_sweep(model, params, controller, spec: SweepSpec, *, config=None, chunk:
     Conditions run ``chunk`` at a time (the last chunk padded, so one compiled shape serves
     all); ``mesh`` shards each chunk over its devices (:func:`jexo.sim.rollout.device_mesh`).
     """
+    return run_rows(model, params, controller, design(spec), spec, config=config, chunk=chunk,
+                    mesh=mesh, progress=progress)
+
+
+def run_rows(model, params, controller, rows: list[dict], spec: SweepSpec, *, config=None,
+             chunk: int = 64, mesh=None, progress: bool = True):
+    """:func:`run_sweep` for design rows made elsewhere (``spec`` gives seed and duration)."""
     import jax
     from tqdm import tqdm
 
@@ -242,7 +249,6 @@ def run_sweep(model, params, controller, spec: SweepSpec, *, config=None, chunk:
     from jexo.sim.rollout import RolloutConfig, batch_rollout
 
     config = config or RolloutConfig(duration_s=spec.duration_s)
-    rows = design(spec)
     conds = conditions(rows, spec, config)
     chunk = max(1, min(chunk, len(conds)))
     results = []
