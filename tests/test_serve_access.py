@@ -152,7 +152,7 @@ def test_websocket_without_the_right_token_or_origin_is_refused(server, query, h
 
 def test_websocket_with_the_token_streams_state(server):
     cookie = {"Cookie": f"jexo_token_{server.ui_address[1]}={TOKEN}"}
-    with connect(ws_url(server), additional_headers=cookie, open_timeout=5) as ws:
+    with connect(ws_url(server), additional_headers=cookie, open_timeout=5, close_timeout=1) as ws:
         state = json.loads(ws.recv(timeout=5))
         assert state["status"] == "no_data" and state["command"]["overrides"] == {}
         assert server.session.pages == 1

@@ -180,7 +180,7 @@ def test_dead_man_release_ramps_back_when_the_page_goes(realtime, log_path):
             samples = log_samples(log_path, repeat=3)
             for _ in range(200):
                 client.exchange(next(samples))
-            with connect(url, additional_headers=cookie, open_timeout=5) as ws:
+            with connect(url, additional_headers=cookie, open_timeout=5, close_timeout=1) as ws:
                 ws.recv(timeout=5)
                 post(server, "api/override", {"feature": "step_length_l", "value": 0.34})
                 for _ in range(600):
@@ -205,7 +205,7 @@ def test_dead_man_hold_keeps_the_commands_and_a_silent_page_counts_as_gone(realt
     cookie = {"Cookie": f"jexo_token_{server.ui_address[1]}={TOKEN}"}
     url = f"ws://{server.ui_address[0]}:{server.ui_address[1]}/ws"
     try:
-        with connect(url, additional_headers=cookie, open_timeout=5) as ws:
+        with connect(url, additional_headers=cookie, open_timeout=5, close_timeout=1) as ws:
             ws.recv(timeout=5)
             post(server, "api/override", {"feature": "step_length_l", "value": 0.34})
             # No heartbeat from this "page": the server drops it after 3 s.
