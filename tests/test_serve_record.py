@@ -74,6 +74,7 @@ def post_override(page: str, feature: str, value: float) -> None:
         assert response.status == 200
 
 
+@pytest.mark.slow  # ~15-30 s: a real `jexo serve` process starts, streams 4 s, is killed
 def test_sigkill_mid_session_leaves_a_readable_recording_missing_at_most_a_second(
         run_dir, log_path, tmp_path):
     token_file = tmp_path / "token"
