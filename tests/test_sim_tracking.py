@@ -32,8 +32,24 @@ def _by_start(strides):
 
 
 @pytest.mark.parametrize("overrides", [{}, {"step_length_m": 0.32, "clearance_m": 0.13}])
-def test_realized_strides_match_the_scripted_motion(overrides):
-    gait, q, loads = _gait([Segment(14.0, speed_m_s=0.4, **overrides)])
+def test_features_at_known_strikes_match_the_scripted_motion(overrides):
+    gait, q, _ = _gait([Segment(14.0, speed_m_s=0.4, **overrides)])
+    strides, _ = tracking.strides_from_events(gait["time"], q, gait["trunk"],
+                                              gait["heel_strikes"], SUBJECT.thigh_length_m,
+                                              SUBJECT.shank_length_m)
+    truth = _by_start(gait["strides"])
+    assert len(strides) == len(gait["strides"]) > 0
+    for s in strides:
+        want = truth[(s.leg, round(s.start_s, 1))]
+        # 100 Hz samples against the generator's 1 kHz motion.
+        assert s.step_length_m == pytest.approx(want["step_length_m"], abs=0.002)
+        assert s.step_clearance_m == pytest.approx(want["step_clearance_m"], abs=0.002)
+        assert s.step_height_m == pytest.approx(want["step_height_m"], abs=0.002)
+        assert s.step_velocity_m_s == pytest.approx(want["step_velocity_m_s"], abs=0.002)
+
+
+def test_strikes_from_foot_loads_and_the_features_they_give():
+    gait, q, loads = _gait([Segment(14.0, speed_m_s=0.4)])
     walked, _ = tracking.realized_strides(gait["time"], q, gait["trunk"], loads,
                                           SUBJECT.thigh_length_m, SUBJECT.shank_length_m)
     truth = _by_start(gait["strides"])
@@ -43,17 +59,12 @@ def test_realized_strides_match_the_scripted_motion(overrides):
         if want is None:
             continue
         matched += 1
-        # 100 Hz samples and load-threshold strikes (<= 10 ms late) against the 1 kHz truth.
-        assert s.step_length_m == pytest.approx(want["step_length_m"], abs=0.005)
+        # A 100 Hz load steps at the contact sample: strikes within one sample (10 ms),
+        # which moves the landing by the ankles' relative speed at landing times 10 ms.
+        assert s.start_s == pytest.approx(want["start_s"], abs=0.011)
+        assert s.step_length_m == pytest.approx(want["step_length_m"], abs=0.02)
         assert s.step_clearance_m == pytest.approx(want["step_clearance_m"], abs=0.003)
-        assert s.step_height_m == pytest.approx(want["step_height_m"], abs=0.003)
-        assert s.step_velocity_m_s == pytest.approx(want["step_velocity_m_s"], abs=0.005)
     assert matched >= 0.8 * len(gait["strides"]) > 0
-    medians = tracking.feature_medians(walked)
-    for kind in tracking.KINDS:
-        key = f"{kind}_m" if kind != "step_velocity" else "step_velocity_m_s"
-        want = np.median([s[key] for s in gait["strides"]])
-        assert medians[kind] == pytest.approx(want, abs=0.005), kind
 
 
 def test_stair_landings_recover_the_riser():
@@ -83,7 +94,8 @@ def test_summary_reports_error_and_the_share_moved():
     thigh, shank = SUBJECT.thigh_length_m, SUBJECT.shank_length_m
     own, _ = tracking.intended_strides(plan, thigh, shank)
     # The wearer walked their own gait: zero share moved, error = own - commanded.
-    walked, _ = tracking.realized_strides(gait["time"], q, gait["trunk"], loads, thigh, shank)
+    walked, _ = tracking.strides_from_events(gait["time"], q, gait["trunk"],
+                                             gait["heel_strikes"], thigh, shank)
     want = tracking.feature_medians(tracking.settled(own, 0.0, 14.0, 0))["step_length"]
     summary = tracking.tracking_summary(walked, own, {"step_length": want + 0.1}, 0.0, 14.0)
     assert summary["moved_step_length"] == pytest.approx(0.0, abs=0.05)

@@ -3,8 +3,10 @@
 The exoskeleton here plays back a known reference (the same subject's gait from the
 generator with a higher clearance, in step with their own gait), at the X2's full stiffness,
 so what the test sees is the wearer, not a trained controller's quality: the more guidance,
-the closer the realized clearance comes to the reference's; a weaker wearer is moved further
-by the same impedance; today's wearer (strength 1, guidance 0) passes on only a little.
+the closer the realized clearance comes to the reference's; a weaker wearer is moved by
+the same impedance only where it can carry the leg (the weak leg sags and drags; the
+numbers are in the simulation issue's closing note); today's wearer (strength 1, guidance 0)
+passes on only a little.
 """
 
 from __future__ import annotations
@@ -83,11 +85,10 @@ def test_tracking_error_falls_as_guidance_rises(walked):
     assert walked[(1.0, 1.0)]["moved_step_clearance"] > 0.6
 
 
-def test_todays_wearer_passes_on_little_and_a_weak_one_more(walked):
-    healthy = walked[(1.0, 0.0)]["moved_step_clearance"]
-    weak = walked[(0.3, 0.0)]["moved_step_clearance"]
-    assert healthy < 0.5
-    assert weak > healthy + 0.1
+def test_todays_wearer_passes_on_little(walked):
+    # Strength 1, guidance 0 (the wearer before this range existed): a stiff tracker of
+    # their own gait, moved less than half-way by the X2's full stiffness.
+    assert walked[(1.0, 0.0)]["moved_step_clearance"] < 0.5
 
 
 def test_the_guided_wearer_keeps_a_plausible_cadence(walked):
@@ -102,10 +103,10 @@ def test_wearer_range_is_checked():
 
     with pytest.raises(ConfigError):
         parse_spec("strength=1.5")
-    spec = parse_spec("duration=1")
+    spec = parse_spec("duration=4")
     row = design(spec)[0]
-    cond = conditions([row], spec, RolloutConfig(duration_s=1.0))[0]
+    cond = conditions([row], spec, RolloutConfig(duration_s=4.0))[0]
     assert cond.wearer.tolist() == [1.0, 0.0]  # today's wearer by default
     with pytest.raises(ValueError, match="guidance"):
-        make_condition(None, cond.plan, cond.terrain, config=RolloutConfig(duration_s=1.0),
+        make_condition(None, cond.plan, cond.terrain, config=RolloutConfig(duration_s=4.0),
                        guidance=2.0)

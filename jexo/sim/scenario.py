@@ -46,7 +46,8 @@ def paper_protocol(stage_s: float = 8.0) -> tuple[Stage, ...]:
 
 
 def run_scenario(model, params, controller, stages=None, *, subject=None, config=None,
-                 seed: int = 0, stairs: bool = True) -> dict:
+                 seed: int = 0, stairs: bool = True, strength: float = 1.0,
+                 guidance: float = 0.0) -> dict:
     """Run ``stages`` (default :func:`paper_protocol`) as one loop, then stairs up and down.
 
     Returns ``{"stages": [{"name", "start_s", "end_s", **metrics}], "trace": Trace,
@@ -78,7 +79,7 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
     condition = make_condition(body, plan, terrain, config=config,
                                commands=[stages[i].command() for i in stage_of],
                                closed_loop=[float(stages[i].closed) for i in stage_of],
-                               seed=seed)
+                               strength=strength, guidance=guidance, seed=seed)
     result = batch_rollout(model, params, stack_conditions([condition]),
                            controller=controller, config=config)
     trace = jax.tree.map(lambda x: np.asarray(x)[0], result.trace)
@@ -90,7 +91,8 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
     report = {"stages": out, "trace": trace}
     if stairs:
         report["stairs"], report["stairs_traces"] = run_stairs(
-            model, params, controller, subject=subject, config=config, seed=seed)
+            model, params, controller, subject=subject, config=config, seed=seed,
+            strength=strength, guidance=guidance)
     return report
 
 
@@ -100,16 +102,20 @@ APPROACH_S, STAIRS_S, LANDING_S = 2.0, 3.0, 2.0  # 0.6 m of stairs: 2-3 steps of
 
 
 def run_stairs(model, params, controller, *, subject=None, config=None, seed: int = 0,
-               rise_m: float = STAIR_RISE_M):
+               rise_m: float = STAIR_RISE_M, strength: float = 1.0, guidance: float = 0.0):
     """Closed-loop stairs up and down (level approach, stairs, landing), in one batch.
 
-    Returns (metrics per direction over the stairs part, traces stacked [up, down]).
+    Returns (metrics per direction over the stairs part, traces stacked [up, down]); the
+    metrics include ``stair_height_error_max`` / ``_median`` [m], realized minus planned
+    landing step height at the landings on a stair
+    (:func:`jexo.sim.tracking.step_height_errors`).
     """
     import jax
 
     from jexo.data.synthetic.subjects import make_subject
     from jexo.data.synthetic.terrain import Segment
     from jexo.data.synthetic.terrain import stairs as staircase
+    from jexo.sim import tracking
     from jexo.sim.metrics import trace_summary
     from jexo.sim.plan import intent_plan, make_condition, stack_conditions
     from jexo.sim.rollout import RolloutConfig, batch_rollout
@@ -118,13 +124,15 @@ def run_stairs(model, params, controller, *, subject=None, config=None, seed: in
     subject = subject or make_subject("scenario")
     total = APPROACH_S + STAIRS_S + LANDING_S
     config = dataclasses.replace(config or RolloutConfig(), duration_s=total)
-    conds = []
+    conds, plans = [], []
     for rise in (rise_m, -rise_m):
         segments = [Segment(APPROACH_S, speed_m_s=STAIR_SPEED_M_S),
                     Segment(STAIRS_S, terrain=staircase(rise), speed_m_s=STAIR_SPEED_M_S),
                     Segment(LANDING_S + INTENT_PAD_S, speed_m_s=STAIR_SPEED_M_S)]
         body, plan, terrain = intent_plan(subject, segments, seed=seed)
-        conds.append(make_condition(body, plan, terrain, config=config, seed=seed))
+        plans.append(plan)
+        conds.append(make_condition(body, plan, terrain, config=config, seed=seed,
+                                    strength=strength, guidance=guidance))
     result = batch_rollout(model, params, stack_conditions(conds), controller=controller,
                            config=config)
     traces = jax.tree.map(np.asarray, result.trace)
@@ -133,6 +141,15 @@ def run_stairs(model, params, controller, *, subject=None, config=None, seed: in
         trace = jax.tree.map(lambda x, i=i: x[i], traces)
         start, end = APPROACH_S, APPROACH_S + STAIRS_S
         fell = bool(np.asarray(result.acc.fell)[i])
-        out.append({"name": name, "start_s": start, "end_s": end, "fell": fell,
+        _, landed = tracking.realized_strides(trace.time, trace.q, trace.root[:, 2],
+                                              trace.foot_load, body.thigh_m, body.shank_m)
+        _, planned = tracking.intended_strides(plans[i], body.thigh_m, body.shank_m)
+        errors = tracking.step_height_errors(landed, planned, 0.5 * rise_m)
+        heights = {"stair_landings": len(errors),
+                   "stair_height_error_max": float(np.max(np.abs(errors))) if len(errors)
+                   else float("nan"),
+                   "stair_height_error_median": float(np.median(errors)) if len(errors)
+                   else float("nan")}
+        out.append({"name": name, "start_s": start, "end_s": end, "fell": fell, **heights,
                     **trace_summary(trace, start, end)})
     return out, traces
