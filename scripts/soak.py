@@ -5,7 +5,8 @@ recording on, a therapist page streaming and changing a command every 30 s), str
 in a loop at a fixed rate with absolute-time pacing (the stream's own clock stamps the
 samples), and reports, for the whole run: the controller's
 step latency of every sample (from the replies), the server's own path (from its /health
-whole-run histogram: receive -> reply sent, the controller excluded), the client's round
+whole-run histogram: receive -> reply handed to sendto, the controller excluded; the sendto
+call on its own), the client's round
 trips, deadline misses, lost replies, the statuses and the recording's counters, with the
 1-minute load average sampled every 10 s. Writes ``OUT/soak.json`` and two figures,
 ``OUT/soak_latency.png`` (distributions) and ``OUT/soak_timeline.png`` (per second).
@@ -384,6 +385,7 @@ def main() -> int:
                           "round_trip": percentiles(client["rtt_ms"])["max"],
                           "server_path": whole["server_path_latency"]["max_ms"]},
         "server_path_ms": whole["server_path_latency"],
+        "reply_send_ms": whole["send_latency"],
         "server_step_whole_run_ms": whole["step_latency"],
         "statuses": {STATUS_NAMES.get(int(c), "other"): int(k)
                      for c, k in zip(codes, counts, strict=True)},
@@ -419,6 +421,10 @@ def main() -> int:
           f"{r['p999']:.3f}  max {r['max']:.3f} ms")
     print(f"server's own path     p50 {sp['p50_ms']:.4f}  p99 {sp['p99_ms']:.4f}  p99.9 "
           f"{sp['p999_ms']:.4f}  max {sp['max_ms']:.3f} ms (whole run, {sp['count']} replies)")
+    sd = report["reply_send_ms"]
+    print(f"sendto call           p50 {sd['p50_ms']:.4f}  p99 {sd['p99_ms']:.4f}  p99.9 "
+          f"{sd['p999_ms']:.4f}  max {sd['max_ms']:.3f} ms (the kernel delivers, wakes the "
+          f"client)")
     print(f"deadline misses (> {deadline_s * 1e3:.1f} ms): server {dm['server_whole_run']} of "
           f"{server['samples_handled']} ({100 * dm['server_whole_run_fraction']:.3f} %, whole "
           f"run); after warm-up {dm['after_warmup']}; client late replies "

@@ -32,13 +32,16 @@ def _bin_upper_s(index: np.ndarray) -> np.ndarray:
 class Metrics:
     """Messages in/out, drops by reason, fallbacks by reason and latencies.
 
-    Two latencies per handled sample: the *step* latency (the wall time of the controller's
-    push: ingest, and the step when one runs) and the *server path* (everything else the
-    server does for that datagram between ``recvfrom`` returning and ``sendto`` returning:
-    checks, ramp, reply, recording, metrics). Each lives in a ring of the last ``window``
-    samples (recent percentiles, fixed memory) and in a whole-run histogram of 2 %-wide
-    log bins (percentiles over the whole run, to about 1 %). ``deadline_misses`` counts
-    step latencies over ``deadline_s`` over the whole run.
+    Latencies per handled sample: the *step* latency (the wall time of the controller's
+    push: ingest, and the step when one runs), the *server path* (everything else the server
+    does for that datagram between ``recvfrom`` returning and the reply handed to
+    ``sendto``: checks, ramp, reply, recording, metrics) and the *send* (the ``sendto`` call
+    itself: on loopback the kernel delivers the reply inside it, then wakes the client, which
+    on a busy machine may pre-empt the server's thread before the call returns; the reply is
+    already delivered by then). The step and server path live in a ring of the last
+    ``window`` samples (recent percentiles, fixed memory); all three in a whole-run
+    histogram of 2 %-wide log bins (percentiles over the whole run, to about 1 %).
+    ``deadline_misses`` counts step latencies over ``deadline_s`` over the whole run.
     """
 
     def __init__(self, window: int = 20_000, deadline_s: float = SENSOR_PERIOD_S):
@@ -50,8 +53,10 @@ class Metrics:
         self._server_count = 0
         self._latency_hist = [0] * _HIST_BINS
         self._server_hist = [0] * _HIST_BINS
+        self._send_hist = [0] * _HIST_BINS
         self.max_latency_s = 0.0
         self.max_server_s = 0.0
+        self.max_send_s = 0.0
         self.messages_in = 0
         self.messages_out = 0
         self.deadline_misses = 0
@@ -63,8 +68,9 @@ class Metrics:
         with self._lock:
             self.messages_in += 1
 
-    def sent(self, server_s: float | None = None) -> None:
-        """A reply went out; ``server_s``: the server's own time on that datagram."""
+    def sent(self, server_s: float | None = None, send_s: float | None = None) -> None:
+        """A reply went out; ``server_s``: the server's own time on that datagram before
+        ``sendto``, ``send_s``: the ``sendto`` call."""
         with self._lock:
             self.messages_out += 1
             if server_s is not None:
@@ -73,6 +79,10 @@ class Metrics:
                 self._server_hist[_bin(server_s)] += 1
                 if server_s > self.max_server_s:
                     self.max_server_s = server_s
+            if send_s is not None:
+                self._send_hist[_bin(send_s)] += 1
+                if send_s > self.max_send_s:
+                    self.max_send_s = send_s
 
     def dropped(self, reason: str) -> None:
         with self._lock:
@@ -107,10 +117,12 @@ class Metrics:
 
     def whole_run_percentiles(self, which: str = "step") -> dict[str, float | None]:
         """p50, p99, p99.9 (bin upper edges, within 2 %) and the exact max over the whole
-        run, in milliseconds, with the sample count."""
+        run, in milliseconds, with the sample count; ``which``: step, server or send."""
         with self._lock:
-            hist = np.asarray(self._latency_hist if which == "step" else self._server_hist)
-            worst = self.max_latency_s if which == "step" else self.max_server_s
+            hist, worst = {"step": (self._latency_hist, self.max_latency_s),
+                           "server": (self._server_hist, self.max_server_s),
+                           "send": (self._send_hist, self.max_send_s)}[which]
+            hist = np.asarray(hist)
         total = int(hist.sum())
         if total == 0:
             return {"count": 0, **dict.fromkeys(("p50_ms", "p99_ms", "p999_ms", "max_ms"))}
@@ -127,7 +139,8 @@ class Metrics:
         percentiles = self.latency_percentiles()
         server = self.latency_percentiles("server")
         whole = {"step_latency": self.whole_run_percentiles(),
-                 "server_path_latency": self.whole_run_percentiles("server")}
+                 "server_path_latency": self.whole_run_percentiles("server"),
+                 "send_latency": self.whole_run_percentiles("send")}
         with self._lock:
             return {
                 "messages_in": self.messages_in,

@@ -235,9 +235,12 @@ class UdpServer:
             reply = self.handle(datagram, sender)
             if reply is not None:
                 try:
+                    # The server's own path: receive -> reply handed to the kernel, the
+                    # controller excluded; the sendto call is measured on its own.
+                    sending = time.perf_counter()
                     self.socket.sendto(reply, sender)
-                    # The server's own path: receive -> reply sent, the controller excluded.
-                    self.metrics.sent(time.perf_counter() - received - self.last_push_s)
+                    self.metrics.sent(sending - received - self.last_push_s,
+                                      time.perf_counter() - sending)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
 
