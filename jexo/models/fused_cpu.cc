@@ -44,7 +44,7 @@ enum Act { kNone = 0, kRelu = 1, kTanh = 2 };
 // XLA's intra-op pool (ffi::ThreadPool) ran a task scheduled from inside a kernel only after
 // the kernel's own thread had finished (measured: all items on one thread), so the kernels
 // keep their own helpers: cores - 1 threads that spin briefly after a job (a step makes
-// four kernel calls in a row), then sleep on a condition variable.
+// two kernel calls, FEM and CPM), then sleep on a condition variable.
 struct ForState {
   std::atomic<int64_t> next{0};
   std::atomic<int64_t> finished{0};
@@ -67,6 +67,10 @@ inline void Relax() {
   if (++spins % 64 == 0) sched_yield();
   else _mm_pause();
 }
+
+// How long an idle helper spins before it sleeps: a step's FEM and CPM calls are ~0.3 ms
+// of XLA work apart (sampling, fits), and a sleeping thread wakes up late.
+constexpr int kSpinMicros = 1000;
 
 class Helpers {
  public:
@@ -107,7 +111,8 @@ class Helpers {
   void Loop() {
     uint64_t seen = 0;
     for (;;) {
-      const auto spin_until = std::chrono::steady_clock::now() + std::chrono::microseconds(200);
+      const auto spin_until =
+          std::chrono::steady_clock::now() + std::chrono::microseconds(kSpinMicros);
       while (epoch_.load(std::memory_order_acquire) == seen &&
              std::chrono::steady_clock::now() < spin_until)
         Relax();
