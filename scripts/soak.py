@@ -296,6 +296,8 @@ def main() -> int:
     parser.add_argument("--out", default=None,
                         help="directory for soak.json, the figures and the recorded session "
                         "(default: a temporary one, JSON printed)")
+    parser.add_argument("--realtime-priority", type=int, default=None, metavar="1-99",
+                        help="passed to jexo serve: SCHED_FIFO for its UDP loop (Linux, root)")
     parser.add_argument("--no-record", action="store_true",
                         help="run the server without its session recording")
     parser.add_argument("--no-page", action="store_true",
@@ -326,6 +328,8 @@ def main() -> int:
         command += ["--deadline-ms", str(args.deadline_ms)]
     if args.no_record:
         command.append("--no-record")
+    if args.realtime_priority is not None:
+        command += ["--realtime-priority", str(args.realtime_priority)]
     process = subprocess.Popen(command, cwd=ROOT, env=os.environ.copy(),
                                stdout=subprocess.DEVNULL)
     load_samples: list[tuple[float, float]] = []
@@ -367,6 +371,7 @@ def main() -> int:
     report = {
         "seconds": args.seconds, "rate_hz": args.rate, "warmup_s": args.warmup,
         "model": args.model or "small", "step_every": args.step_every,
+        "realtime_priority": args.realtime_priority,
         "deadline_ms": deadline_s * 1e3,
         "samples_sent": client["samples"], "lost_replies": client["lost_replies"],
         "measured_samples": measured,

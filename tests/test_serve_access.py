@@ -165,6 +165,11 @@ def test_binding_beyond_loopback_needs_a_token_and_a_peer(realtime):
         JexoServer(realtime, host="0.0.0.0", token=TOKEN)
 
 
+def test_realtime_priority_is_checked(realtime):
+    with pytest.raises(ConfigError, match="1..99"):
+        JexoServer(realtime, token=TOKEN, realtime_priority=0)
+
+
 def test_token_sources_and_constant_time_comparison(tmp_path):
     generated, source = resolve_token(environ={})
     assert source == "generated" and len(generated) >= 32

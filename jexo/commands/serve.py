@@ -31,6 +31,9 @@ def add_arguments(parser) -> None:
                         help="Monte-Carlo samples per step (default: the controller's, 256)")
     parser.add_argument("--seed", type=int, default=0,
                         help="PRNG seed of the Monte-Carlo propagation (default 0)")
+    parser.add_argument("--realtime-priority", type=int, default=None, metavar="1-99",
+                        help="run the UDP loop's thread at this SCHED_FIFO priority (Linux; "
+                        "needs root or an rtprio limit; default: normal priority)")
     access = parser.add_argument_group("access")
     access.add_argument("--token", default=None,
                         help="the page's token (default: $JEXO_SERVE_TOKEN, else generated "
@@ -95,7 +98,8 @@ def run(args) -> int:
     try:
         server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port,
                             session=Session(on_disconnect=args.on_disconnect), token=token,
-                            peer=args.peer, ramp=ramp)
+                            peer=args.peer, ramp=ramp,
+                            realtime_priority=args.realtime_priority)
     except OSError as err:
         raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
                           f"{err.strerror}") from None

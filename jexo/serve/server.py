@@ -85,13 +85,15 @@ class JexoServer:
     Access: ``token`` guards the page, its websocket and its API (None is allowed on
     loopback only); ``peer`` pins the UDP sender (required beyond loopback). ``recorder``:
     a :class:`jexo.serve.record.SessionRecorder` (or None: nothing recorded). ``ramp``:
-    the :class:`jexo.serve.ramp.CommandRamp` (default rates).
+    the :class:`jexo.serve.ramp.CommandRamp` (default rates). ``realtime_priority``: run the
+    UDP loop's thread at this SCHED_FIFO priority (Linux, needs CAP_SYS_NICE).
     """
 
     def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None,
                  reset: Callable[[], None] | None = None, token: str | None = None,
-                 peer: str | None = None, ramp: CommandRamp | None = None, recorder=None):
+                 peer: str | None = None, ramp: CommandRamp | None = None, recorder=None,
+                 realtime_priority: int | None = None):
         if token is None and not is_loopback(host):
             raise ConfigError(f"binding beyond loopback ({host}) needs a page token")
         self.token = token
@@ -103,7 +105,7 @@ class JexoServer:
             reset = controller.reset
         self.ramp = ramp or CommandRamp()
         self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset,
-                             peer=peer, ramp=self.ramp)
+                             peer=peer, ramp=self.ramp, realtime_priority=realtime_priority)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

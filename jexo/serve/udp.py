@@ -23,6 +23,7 @@ from __future__ import annotations
 import ipaddress
 import logging
 import math
+import os
 import socket
 import threading
 import time
@@ -132,7 +133,8 @@ class UdpServer:
     def __init__(self, controller: RealtimeLike, session: Session, metrics: Metrics,
                  host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
                  reset: Callable[[], None] | None = None, peer: str | None = None,
-                 ramp: CommandRamp | None = None, recorder=None):
+                 ramp: CommandRamp | None = None, recorder=None,
+                 realtime_priority: int | None = None):
         if peer is None and not is_loopback(host):
             raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
                               f"of the exoskeleton's computer (--peer HOST[:PORT])")
@@ -141,6 +143,10 @@ class UdpServer:
         self.peer = PeerFilter(peer)
         self.ramp = ramp or CommandRamp()
         self.recorder = recorder
+        if realtime_priority is not None and not 1 <= realtime_priority <= 99:
+            raise ConfigError(f"realtime priority must be 1..99 (SCHED_FIFO), got "
+                              f"{realtime_priority}")
+        self.realtime_priority = realtime_priority
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind((host, port))
         self.socket.settimeout(poll_s)  # how often the loop looks at the stop flag
@@ -221,6 +227,8 @@ class UdpServer:
 
     def serve_forever(self) -> None:
         """Receive, handle and answer datagrams until :meth:`stop`."""
+        if self.realtime_priority is not None:
+            self._raise_priority()
         while not self._stop.is_set():
             try:
                 datagram, sender = self.socket.recvfrom(MAX_DATAGRAM)
@@ -243,6 +251,17 @@ class UdpServer:
                                       time.perf_counter() - sending)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
+
+    def _raise_priority(self) -> None:
+        """SCHED_FIFO for this thread only (Linux): other processes no longer pre-empt the
+        loop between datagrams. Needs CAP_SYS_NICE (root, or an rtprio limit); without it
+        the loop runs at normal priority and says so."""
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+            logger.info("UDP loop runs at SCHED_FIFO priority %d", self.realtime_priority)
+        except (OSError, AttributeError) as err:
+            logger.warning("could not raise the UDP loop to SCHED_FIFO %d (%s); running at "
+                           "normal priority", self.realtime_priority, err)
 
     def start(self) -> threading.Thread:
         """Run :meth:`serve_forever` in a daemon thread."""
