@@ -101,8 +101,9 @@ def test_sigkill_mid_session_leaves_a_readable_recording_missing_at_most_a_secon
         process.wait(timeout=10)
     finally:
         process.kill()
-        process.communicate()
+        _, log = process.communicate()
     assert process.returncode == -signal.SIGKILL
+    assert "therapist override" in log and TOKEN not in log  # changes logged, token never
 
     csv = where["dir"] / "samples_000.csv"
     assert main(["inspect", str(csv)]) == 0  # jexo inspect accepts the killed session
