@@ -257,13 +257,14 @@ def plot(report: dict, client: dict, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(12, 3.5))
     t = np.arange(len(series["step_max_ms"]))
     ax.plot(t, series["step_max_ms"], lw=0.8, label="push, max per second")
+    ax.plot(t, series["step_p99_ms"], lw=0.8, label="push, p99 per second")
     ax.plot(t, series["step_p50_ms"], lw=0.8, label="push, median per second")
     ax.plot(t, series["rtt_max_ms"], lw=0.8, alpha=0.6, label="round trip, max per second")
     ax.axhline(deadline, color="#c9412f", lw=0.8, label="deadline")
     ax.set_yscale("log")
     ax.set_xlabel("s")
     ax.set_ylabel("ms")
-    ax.legend(fontsize=8, ncol=4)
+    ax.legend(fontsize=8, ncol=5, loc="upper left")
     ax2 = ax.twinx()
     load_t, load = zip(*report["loadavg"], strict=True) if report["loadavg"] else ((), ())
     ax2.plot(load_t, load, color="k", lw=0.6, ls=":")
@@ -405,6 +406,8 @@ def main() -> int:
         "machine": {"cpus": os.cpu_count(), "platform": sys.platform},
         "per_second": {"step_max_ms": per_second(client["step_ms"], args.rate, np.max),
                        "step_p50_ms": per_second(client["step_ms"], args.rate, np.median),
+                       "step_p99_ms": per_second(client["step_ms"], args.rate,
+                                                 lambda x: np.percentile(x, 99)),
                        "rtt_max_ms": per_second(client["rtt_ms"], args.rate, np.max)},
     }
     try:
