@@ -77,15 +77,24 @@ def run(args) -> int:
     from jexo.errors import ConfigError
     from jexo.serve.auth import resolve_token
     from jexo.serve.ramp import RAMP_RATES, CommandRamp
-    from jexo.serve.record import SessionRecorder
+    from jexo.serve.record import SessionRecorder, check_sidecar
     from jexo.serve.server import JexoServer, load_realtime
     from jexo.serve.session import Session
+    from jexo.serve.udp import is_loopback
 
     if args.step_every < 1:
         raise ConfigError(f"--step-every must be >= 1, got {args.step_every}")
     for name in ("ramp_cm_s", "ramp_phase_pct_s"):
         if not getattr(args, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be positive")
+    # Refusals first: seconds before the model loads and compiles, nothing written.
+    if args.peer is None and not is_loopback(args.host):
+        raise ConfigError(f"binding beyond loopback ({args.host}) needs a peer: the address of "
+                          f"the exoskeleton's computer (--peer HOST[:PORT])")
+    sidecar = {"subject_id": args.subject, "trial_condition": args.trial_condition,
+               "operator": args.operator, "site": args.site}
+    if not args.no_record:
+        check_sidecar(sidecar)
     token, token_source = resolve_token(args.token, args.token_file)
     ramp = CommandRamp({kind: args.ramp_cm_s / 100.0 for kind in RAMP_RATES},
                        args.ramp_phase_pct_s)
@@ -111,8 +120,6 @@ def run(args) -> int:
                          "phase_advance_pct_per_s": ramp.phase_rate},
                 "on_disconnect": args.on_disconnect, "peer": args.peer,
                 "host": args.host, "port": server.udp_address[1]}
-        sidecar = {"subject_id": args.subject, "trial_condition": args.trial_condition,
-                   "operator": args.operator, "site": args.site}
         try:
             server.attach_recorder(SessionRecorder(args.sessions, info, sidecar,
                                                    label=args.label))

@@ -106,6 +106,14 @@ _BOUNDS = _log_bounds()
 _MAX_GAP_S = LogConfig().max_gap_s
 
 
+def check_sidecar(sidecar: dict | None) -> dict:
+    """The sample logs' sidecar fields with defaults; LogFormatError naming a bad field."""
+    full = {**DEFAULT_SIDECAR, **(sidecar or {})}
+    validate_sidecar({"format_version": FORMAT_VERSION, "trial": "samples_000", **full},
+                     "session sidecar (--subject, --trial-condition, ...)", "samples_000")
+    return full
+
+
 def session_name(label: str | None = None, now: float | None = None) -> str:
     stamp = datetime.fromtimestamp(time.time() if now is None else now, UTC)
     name = stamp.strftime("%Y%m%dT%H%M%S.%f")[:-3] + "Z"  # milliseconds: unique per start
@@ -163,9 +171,7 @@ class SessionRecorder:
     def __init__(self, root: str | os.PathLike, info: dict | None = None,
                  sidecar: dict | None = None, label: str | None = None,
                  flush_s: float = 0.5, max_rows: int = 10_000):
-        self.sidecar = {**DEFAULT_SIDECAR, **(sidecar or {})}
-        validate_sidecar({"format_version": FORMAT_VERSION, "trial": "samples_000",
-                          **self.sidecar}, "session sidecar (--subject, ...)", "samples_000")
+        self.sidecar = check_sidecar(sidecar)
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.directory = self.root / session_name(label)
