@@ -113,7 +113,9 @@ def run(args) -> int:
         raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
                           f"{err.strerror}") from None
     if not args.no_record:  # only once the server is bound: no empty session on a refusal
-        info = {"model": str(Path(args.model).resolve()), "step_every": args.step_every,
+        info = {"model": str(Path(args.model).resolve()),
+                "model_created": controller.controller.meta.created,
+                "step_every": args.step_every,
                 "deadline_s": controller.deadline_s, "seed": args.seed, "mode": args.mode,
                 "n_samples": controller.controller.config.n_samples,
                 "ramp": {"rates_si_per_s": ramp.rate_by_kind,

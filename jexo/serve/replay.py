@@ -162,6 +162,9 @@ def replay_session(directory: str | Path, model: str | None = None, progress: bo
     if limit is not None:
         stream = stream[:limit]
     realtime = build_controller(info, model)
+    recorded_created = info.get("model_created")
+    model_changed = (recorded_created is not None
+                     and realtime.controller.meta.created != recorded_created)
     late, error = STATUS_CODES["late"], STATUS_CODES["error"]
     worst = dict.fromkeys(GROUPS, 0.0)
     worst_row = dict.fromkeys(GROUPS, -1)
@@ -211,6 +214,7 @@ def replay_session(directory: str | Path, model: str | None = None, progress: bo
             "tolerance": tolerance, "status_mismatches": int(mismatched_status),
             "late_rows": int(late_rows), "late_rows_with_gains": int(late_nonzero_gains),
             "skipped_controller_errors": int(skipped_errors),
+            "model_changed_since_recording": bool(model_changed),
             "statuses": {STATUS_NAMES.get(int(code), "other"): int(count) for code, count in
                          zip(*np.unique(stream[:, _COL["status"]], return_counts=True),
                              strict=True)} if len(stream) else {},
@@ -227,4 +231,6 @@ def format_replay(report: dict) -> str:
              f"{report['status_mismatches']} (late, not replayed: {report['late_rows']})",
              "  REPRODUCED" if report["reproduced"] else
              f"  NOT reproduced (tolerance {report['tolerance']:.3g})"]
+    if report.get("model_changed_since_recording"):
+        lines.append("  note: the model's artefact was replaced after this session was recorded")
     return "\n".join(lines)
