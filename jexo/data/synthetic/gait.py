@@ -24,6 +24,7 @@ from jexo.data.synthetic.subjects import Subject
 REACH = 0.99995  # fraction of the straight leg the hip may use
 IK_SMOOTHING_M = 0.0007  # width of the soft saturation of the leg length in IK
 RELEASE = 0.92  # stance fraction from which a leg's reach limit starts to open
+SUPPORT_MIN_SMOOTHING_M = 0.004
 TRUNK_SWAY_RAD = np.radians(1.2)  # trunk pitch oscillation, twice per stride
 
 
@@ -69,7 +70,7 @@ def swing_ankle(plan: Plan, subject: Subject, i, j, phase, lift):
     x1, z1, vx1, vz1 = stance_ankle(plan, subject, j, np.zeros_like(phase))
     s = np.clip((phase - stance) / (1.0 - stance), 0.0, 1.0)
     scale0, scale1 = duration / T_i, duration / T_j  # d/d phase -> d/d s
-    x = _hermite5(s, x0, x1, vx0 * scale0, vx1 * scale1)
+    x = _hermite5(s, x0, x1, vx0 * scale0, vx1 * scale1 * plan.landing_velocity[j])
     # The swing's shape belongs to the step it lands (over a stair nosing, onto a floor).
     x = x - plan.swing_x_lag[j] * (x1 - x0) * _bump(s, plan.swing_x_lag_peak[j])
     z = _hermite5(s, z0, z1, vz0 * scale0, vz1 * scale1) + lift * _bump(s, plan.swing_peak[j])
@@ -177,7 +178,18 @@ def pelvis_z(plan: Plan, subject: Subject, xp, ankles, states) -> np.ndarray:
         allowance = plan.swing_allowance[st["step"]] * np.sin(np.pi * free) ** 2
         caps.append(az + np.sqrt(np.maximum(reach * reach - dx * dx, 1e-4)) + allowance)
     w = np.stack(weights)
-    z = (np.stack(heights) * w).sum(0) / w.sum(0)
+    h = np.stack(heights)
+    z = (h * w).sum(0) / w.sum(0)
+    # In double support the hip can be no higher than the lower of the two legs allows:
+    # ``support_min`` blends the weighted mean towards the soft minimum of the supporting
+    # legs' heights (it equals the mean in single support).
+    supporting = np.stack([states[leg]["stance"] for leg in (0, 1)])
+    hs = np.where(supporting, h, h.max(0) + 1.0)
+    low = hs.min(0)
+    soft_min = low - SUPPORT_MIN_SMOOTHING_M * np.log(
+        np.exp(-(hs - low) / SUPPORT_MIN_SMOOTHING_M).sum(0))
+    beta = 0.5 * (plan.support_min[states[0]["step"]] + plan.support_min[states[1]["step"]])
+    z = z + beta * (np.minimum(soft_min, z) - z)
     # Soft minimum with the legs' reach (1.5 mm smoothing) so the hip stays reachable.
     m = np.minimum(np.minimum(caps[0], caps[1]), z)
     tau = 0.0015

@@ -1,18 +1,36 @@
 """How a walker's step depends on speed and terrain: the norms the stride planner uses.
 
-Level walking (numbers for a 1.74 m adult; lengths scale with height):
-- Landing step length (ankle to ankle at heel strike, the paper's l) 0.635 m at 1.35 m/s
-  (the LocoMuJoCo recording in shared/data), growing with speed as ``speed ** 0.58``: step
-  length and cadence share the speed increase roughly 60/40 (Grieve & Gear 1966; Kirtley et
-  al. 1985). At the exoskeleton treadmill speeds of 0.14 / 0.19 m/s this gives 0.17 /
-  0.20 m steps and 2.6 / 2.2 s strides (the paper's 300 strides in 15 min: ~3 s).
-- Stance 62 % of the stride at 1.35 m/s, rising to ~69 % at 0.14 m/s, i.e. double
-  support from ~24 % to ~38 % (Perry & Burnfield, Gait Analysis, 2010: 60-62 % stance at
-  normal speed, longer double support when slow).
-- Stance knee flexion (loading response) ~18 deg at 1.35 m/s, smaller when slow, and
-  ~35 deg at toe-off; foot strike angle ~22 deg, heel rise from ~50 % of the stride to
-  ~52 deg at toe-off at normal speed, less when slow; ankle clearance 12 cm (the
-  recording: 13 cm).
+Level walking, from real normative data at five speeds (Schwartz, Rozumalski & Trost 2008,
+J Biomech 41:1639; bundled in :mod:`jexo.data.synthetic.normative`), as functions of the
+dimensionless speed v* = v / sqrt(g L), L = 0.530 x height (trochanter height, Winter):
+
+- Step length (speed x step time) SL* = 1.085 v*^0.4275 leg lengths (the five groups'
+  means within 0.007), so cadence rises as v*^0.57; the landing step length (ankle to
+  ankle at heel strike, the paper's l) is SL / :data:`STRIDE_OVER_STEPS`. Subjects scale it
+  by their ``step_length_scale`` (SD 6 %, the data's SD at free speed).
+- Stance share 0.5566 + 0.2953 exp(-v* / 0.1952) (the groups' foot-off, 68 % to 56 %,
+  within 0.006) + 0.015 for adults (toe-off 60-62 % at 1.35 m/s, Perry & Burnfield 2010),
+  softly limited to :data:`STANCE_MAX` = 0.75.
+- The shape (heel rise, foot pitch, stance knee keyframes, swing lift and timing, pelvis
+  lead; :data:`LEVEL_SHAPE`) fitted per group by ``scripts/fit_level_norms.py`` so that
+  hip and knee, computed by inverse kinematics from the resulting foot paths, match the
+  group's mean curves (r >= 0.98) with ranges of motion aimed at adults (knee ROM in the
+  upper, hip ROM in the lower half of the data's band).
+
+Below the data (v* < 0.17, ~0.5 m/s for an adult; the exoskeleton's 0.1-0.4 m/s
+rehabilitation treadmill speeds): step length and cadence follow the same power law, which
+Wu et al. 2019 (Sci Rep 9:18079; 8 adults, treadmill, 0.1-0.6 m/s) found still valid there;
+stance keeps rising as double support lengthens (Wu et al. 2019; Smith, Lemaire & Nantel
+2018, PLoS ONE 13:e0203934, 30 adults at 0.2-0.8 m/s) up to 0.75. The shape at two knots
+below the data (0.1 and 0.3 m/s) is fitted to a documented rule
+(``rehabilitation_target`` in scripts/fit_level_norms.py): the slowest group's mean
+curves, time-warped to the longer stance and scaled to ranges of motion that continue the
+trend of the two slowest groups per unit of v* at half its slope (ranges of motion keep
+shrinking, as both studies report for very slow walking, but more gently than a straight
+extrapolation, which would take the swing knee below what clears the foot). Result at
+0.1 / 0.14 / 0.19 m/s (a 1.74 m adult): hip ROM ~25 / 27 / 28 deg, peak swing knee ~43 /
+43 / 45 deg, stance 0.75, strides ~4.7 / 3.9 / 3.3 s (the paper's online test: ~300
+strides in 15 min at 0.14-0.19 m/s, ~3 s).
 Ramps (McIntosh et al. 2006, inclines 0-10 deg): uphill lands with more hip and knee
 flexion, an earlier heel rise and more trunk lean; downhill with more stance knee flexion
 (loading response) and a flatter foot strike.
@@ -32,8 +50,6 @@ from jexo.data.synthetic.foot import BALL_FRONT_FOOT_LENGTHS
 from jexo.data.synthetic.subjects import REFERENCE_HEIGHT_M, Subject
 from jexo.data.synthetic.terrain import Segment
 
-NORMAL_SPEED_M_S = 1.35
-STEP_LENGTH_AT_NORMAL_M = 0.635  # landing step length at 1.35 m/s, 1.74 m tall
 STRIDE_OVER_STEPS = 1.07  # stride length / (2 x landing step length): foot-roll offsets
 STAIR_SPEED_M_S = 0.5  # horizontal speed on stairs: ~107 steps/min on 28 cm treads
 
@@ -62,53 +78,142 @@ class StepNorms:
     pelvis_lead: float  # at landing, pelvis x = trailing ankle + pelvis_lead x step length
     speed_modulation: float  # fractional forward speed fluctuation within a step
     swing_allowance: float = 0.15  # m the hip may rise above the swing leg's reach mid-swing
+    landing_velocity: float = 1.0  # swing ankle's forward speed at landing / the rolling foot's
+    support_min: float = 0.0  # double support: hip from the legs' weighted mean (0) or lower (1)
+
+
+# Level walking shape per dimensionless speed v* = v / sqrt(g L) (L = LEG_LENGTH_HEIGHTS x
+# height): values at the knots, linear in between, held beyond the ends. The knots are
+# 0.1 and 0.3 m/s of a 1.74 m adult (v* = 0.033, 0.100: below the data, by the rule in
+# the module docstring) and the five speed groups of Schwartz et al. 2008; fitted by
+# scripts/fit_level_norms.py.
+LEG_LENGTH_HEIGHTS = 0.530  # greater trochanter height / body height (Winter, Table 4.1)
+GRAVITY = 9.81
+STEP_LENGTH_COEFFICIENT, STEP_LENGTH_EXPONENT = 1.085, 0.4275
+STANCE_FIT = (0.5566, 0.2953, 0.1952)
+STANCE_MAX = 0.75
+ADULT_STANCE_OFFSET = 0.015
+SHAPE_KNOTS = (0.033, 0.100, 0.172, 0.290, 0.429, 0.560, 0.694)
+LEVEL_SHAPE = {  # angles in degrees, fractions of the stride or the stance, metres
+    "heel_off": (0.7821, 0.7116, 0.7504, 0.7862, 0.8206, 0.8332, 0.845),  # fraction of stance
+    "toe_off_pitch": (21.07, 43.21, 65.85, 67.9, 58.38, 60.33, 60.37),
+    "strike_pitch": (8.233, 9.081, 10, 13, 16, 20, 22),  # foot-floor angle, not fitted
+    "foot_flat": (0.108, 0.108, 0.108, 0.101, 0.091, 0.084, 0.084),
+    "knee_contact": (0.5473, 1.957, 2.663, 0.2463, 1.693, 4.291, 4.274),
+    "knee_loading": (7.076, 8.349, 8.14, 11.25, 20.61, 23.96, 22.26),
+    "knee_midstance": (2.659, 2.545, 2.472, 3.071, 3.003, 3.005, 2.443),
+    "knee_pre_swing": (10.09, 14.69, 17.66, 11.06, 12.24, 8.924, 2.072),
+    "knee_late": (18.71, 22.43, 29.95, 44.04, 38.89, 35.8, 30.89),
+    "lean": (0.4637, 0.6108, 0.77, 1.29, 1.91, 2.4, 2.4),
+    "swing_peak": (0.4416, 0.4032, 0.3782, 0.1955, 0.231, 0.2448, 0.27),
+    "swing_x_lag": (0.04651, 0.09702, 0.09726, 0.1068, 0.1173, 0.1048, 0.1131),
+    "swing_x_lag_peak": (0.7536, 0.7753, 0.8346, 0.7138, 0.707, 0.7051, 0.6936),
+    "pelvis_lead": (0.3514, 0.4001, 0.4232, 0.4485, 0.4562, 0.4675, 0.4721),
+    "clearance": (0.05682, 0.05228, 0.06636, 0.1222, 0.1318, 0.1392, 0.1542),  # cohort 12 cm
+    "speed_modulation": (0.0221, 0.02973, 0.038, 0.065, 0.096, 0.12, 0.12),
+    "landing_velocity": (0.8823, 1.058, 1.039, 0.9156, 0.7736, 1.134, 1.171),
+    "support_min": (0.02349, 0.07901, 0.0002521, 0.168, 0.09376, 0, 0.023),
+}
+_DEGREES = ("toe_off_pitch", "strike_pitch", "knee_contact", "knee_loading", "knee_midstance",
+            "knee_pre_swing", "knee_late", "lean")
+
+
+def leg_length_for_speed(subject: Subject) -> float:
+    """The leg length L [m] that makes speeds dimensionless (v / sqrt(g L))."""
+    return LEG_LENGTH_HEIGHTS * subject.height_m
+
+
+def dimensionless_speed(subject: Subject, speed_m_s: float) -> float:
+    return speed_m_s / math.sqrt(GRAVITY * leg_length_for_speed(subject))
+
+
+def own_step_length(v_star: float) -> float:
+    """Self-selected dimensionless step length (speed x step time / L) at ``v_star``.
+
+    Schwartz et al. 2008's five groups fit SL* = 1.085 v*^0.4275 (residuals < 0.007);
+    the power law (Grieve 1968) is extrapolated below their slowest group: it still holds
+    at 0.1-0.6 m/s (Wu et al. 2019, Sci Rep 9:18079, treadmill, 8 adults).
+    """
+    return STEP_LENGTH_COEFFICIENT * max(v_star, 0.01) ** STEP_LENGTH_EXPONENT
+
+
+def own_stance(v_star: float) -> float:
+    """Stance share of the stride (ipsilateral foot-off) at ``v_star``.
+
+    Schwartz's foot-off (68, 62, 59, 58, 56 % at v* = 0.17-0.69) fits
+    0.5566 + 0.2953 exp(-v* / 0.1952) within 0.006; below their slowest group that rise
+    would pass 0.78 at the paper's 0.14 m/s, so it is softly limited to :data:`STANCE_MAX`
+    (double support 50 %): slow walking lengthens double support most (Wu et al. 2019;
+    Smith et al. 2018, PLoS ONE 13:e0203934), but no normative data gives its end value.
+    :data:`ADULT_STANCE_OFFSET` is added first: adults' toe-off at ~1.35 m/s is 60-62 %
+    (Perry & Burnfield 2010), ~1.5 % later than the children's at the same v*.
+    """
+    s = STANCE_FIT[0] + STANCE_FIT[1] * math.exp(-v_star / STANCE_FIT[2]) + ADULT_STANCE_OFFSET
+    k = 0.01
+    return STANCE_MAX - k * math.log1p(math.exp((STANCE_MAX - s) / k))
+
+
+def level_shape(v_star: float, table: dict | None = None) -> dict[str, float]:
+    """The level-walking shape parameters at dimensionless speed ``v_star`` (SI units)."""
+    out = {}
+    for name, values in (table or LEVEL_SHAPE).items():
+        value = float(np.interp(v_star, SHAPE_KNOTS, values))
+        out[name] = math.radians(value) if name in _DEGREES else value
+    return out
 
 
 def step_norms(subject: Subject, segment: Segment) -> StepNorms:
     """The nominal step of ``subject`` on ``segment`` (its terrain, speed and overrides)."""
-    terrain, size = segment.terrain, subject.height_m / REFERENCE_HEIGHT_M
+    terrain = segment.terrain
     if terrain.kind == "stairs":
         return _stairs(subject, segment)
     speed = segment.speed_m_s
-    rel = min(speed / NORMAL_SPEED_M_S, 1.2)
-    length = segment.step_length_m or (STEP_LENGTH_AT_NORMAL_M * size * subject.step_length_scale
-                                       * rel ** 0.58)
+    leg = leg_length_for_speed(subject)
+    length = segment.step_length_m or (
+        own_step_length(dimensionless_speed(subject, speed)) * leg / STRIDE_OVER_STEPS
+        * subject.step_length_scale)
     if segment.step_velocity_m_s:
         stride_time = length / segment.step_velocity_m_s
     else:
         stride_time = 2.0 * STRIDE_OVER_STEPS * length / speed
     # Cadence-equivalent speed: what the timing says, whatever set it.
-    rel = min(2.0 * STRIDE_OVER_STEPS * length / stride_time / NORMAL_SPEED_M_S, 1.2)
-    stance = 0.615 + 0.11 * math.exp(-rel * NORMAL_SPEED_M_S / 0.4)
+    v_star = dimensionless_speed(subject, 2.0 * STRIDE_OVER_STEPS * length / stride_time)
+    shape = level_shape(v_star)
+    stance = own_stance(v_star)
     incline = terrain.incline_deg if terrain.kind == "ramp" else 0.0
     up, down = max(incline, 0.0), max(-incline, 0.0)
-    clearance = segment.clearance_m or subject.clearance_m * (0.45 + 0.55 * rel)
-    toe_off = math.radians(15.0 + 37.0 * rel ** 0.7 + 0.5 * up)
+    swing, knee = subject.swing_scale, subject.stance_knee_rad
+    clearance = segment.clearance_m or (subject.clearance_m / 0.12 * shape["clearance"]
+                                        * swing)
+    toe_off = shape["toe_off_pitch"] * swing + math.radians(0.5 * up)
     if segment.clearance_m is not None:
         # A low foot lift is a flat toe-off (shuffling): the heel rise alone lifts the
         # ankle, so it may use at most 60 % of the instructed clearance.
         toe_off = min(toe_off, heel_rise_pitch(subject, 0.6 * segment.clearance_m))
+    deg = math.radians
     return StepNorms(
         step_length=length * (1.0 - 0.01 * up - 0.008 * down),
         stride_time=stride_time,
         stance=stance,
-        clearance=clearance + 0.3 * length * math.tan(math.radians(up)),
-        strike_pitch=math.radians(6.0 + 16.0 * rel ** 0.7 - 0.8 * down + 0.5 * up),
+        clearance=clearance + 0.3 * length * math.tan(deg(up)),
+        strike_pitch=shape["strike_pitch"] + deg(-0.8 * down + 0.5 * up),
         toe_off_pitch=toe_off,
-        foot_flat=0.12 - 0.03 * rel + 0.004 * down,
-        heel_off=(0.8 - 0.02 * up) * stance,
-        knee_contact=math.radians(2.0 + 2.0 * rel + 0.8 * up + 0.3 * down),
-        knee_loading=math.radians(5.0 + 13.0 * rel + 0.5 * up + 1.5 * down),
-        knee_midstance=math.radians(3.0 + 0.5 * up + 1.0 * down),
-        knee_pre_swing=math.radians(4.5 + 1.0 * rel + 1.0 * down),
-        knee_late=math.radians(12.0 + 23.0 * rel + 1.0 * down),
-        lean=math.radians(2.0 * rel + 0.5 * up - 0.2 * down),
-        swing_peak=0.3,
-        swing_x_lag=0.08,
-        swing_x_lag_peak=0.65,
-        pelvis_lead=0.48,
-        speed_modulation=0.10 * rel,
+        foot_flat=shape["foot_flat"] + 0.004 * down,
+        heel_off=(shape["heel_off"] - 0.01 * up) * stance,
+        knee_contact=shape["knee_contact"] + knee + deg(0.8 * up + 0.3 * down),
+        knee_loading=shape["knee_loading"] + knee + deg(0.5 * up + 1.5 * down),
+        knee_midstance=shape["knee_midstance"] + knee + deg(0.5 * up + 1.0 * down),
+        knee_pre_swing=shape["knee_pre_swing"] + knee + deg(1.0 * down),
+        knee_late=shape["knee_late"] * swing + deg(1.0 * down),
+        lean=shape["lean"] + deg(0.5 * up - 0.2 * down),
+        swing_peak=shape["swing_peak"],
+        swing_x_lag=shape["swing_x_lag"],
+        swing_x_lag_peak=shape["swing_x_lag_peak"],
+        pelvis_lead=shape["pelvis_lead"],
+        speed_modulation=shape["speed_modulation"],
         swing_allowance=0.15,
+        landing_velocity=shape["landing_velocity"],
+        support_min=shape["support_min"],
     )
 
 

@@ -55,6 +55,8 @@ class Plan:
     pelvis_lead: np.ndarray
     speed_modulation: np.ndarray
     swing_allowance: np.ndarray
+    landing_velocity: np.ndarray
+    support_min: np.ndarray
     stride_time: np.ndarray  # strike[i + 2] - strike[i] (the stride that starts at step i)
 
     def __len__(self) -> int:
@@ -64,7 +66,8 @@ class Plan:
 _NORM_FIELDS = ("step_length", "stance", "clearance", "strike_pitch", "toe_off_pitch",
                 "foot_flat", "heel_off", "knee_contact", "knee_loading", "knee_midstance",
                 "knee_pre_swing", "knee_late", "lean", "swing_peak", "swing_x_lag",
-                "swing_x_lag_peak", "pelvis_lead", "speed_modulation", "swing_allowance")
+                "swing_x_lag_peak", "pelvis_lead", "speed_modulation", "swing_allowance",
+                "landing_velocity", "support_min")
 
 
 def segment_starts(segments: list[Segment]) -> np.ndarray:

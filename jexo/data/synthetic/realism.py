@@ -179,7 +179,8 @@ def level_report(reference_path, subjects, seed: int, speed_m_s: float = 1.35,
 
 def terrain_rom(subjects, seed: int) -> dict:
     """Hip and knee on stairs and ramps [deg], cohort medians: range of motion, the angles at
-    heel strike (``*_contact``) and the knee's loading-response peak (``knee_loading``)."""
+    heel strike (``*_contact``), the knee's loading-response peak (``knee_loading``) and its
+    overall peak (``knee_peak``), and the stance share [% of the stride]."""
     cases = {"level": Segment(20.0, LEVEL, 1.0),
              "stairs_up": Segment(12.0, stairs(0.18), 0.5),
              "stairs_down": Segment(12.0, stairs(-0.18), 0.55),
@@ -188,16 +189,21 @@ def terrain_rom(subjects, seed: int) -> dict:
     out = {}
     for name, segment in cases.items():
         roms = {"hip": [], "knee": [], "knee_loading": [], "hip_contact": [],
-                "knee_contact": []}
+                "knee_contact": [], "knee_peak": [], "stance": []}
         for k, subject in enumerate(subjects):
             g = intended_gait(subject, [segment], 200.0, seed + k)
             hs = g["heel_strikes"]["l"]
             hs = hs[(hs > 2.0) & (hs < segment.duration_s - 1.0)]
+            to = g["toe_offs"]["l"]
+            roms["stance"].append(100 * np.median([(to[(to > a) & (to < b)][0] - a) / (b - a)
+                                                   for a, b in zip(hs[:-1], hs[1:], strict=True)
+                                                   if np.any((to > a) & (to < b))]))
             for joint in ("hip", "knee"):
                 curve = cycle_average(g["time"], g[f"{joint}_l"], hs)
                 roms[joint].append(np.degrees(np.ptp(curve)))
                 roms[f"{joint}_contact"].append(np.degrees(curve[0]))
                 if joint == "knee":
                     roms["knee_loading"].append(np.degrees(curve[:25].max()))
+                    roms["knee_peak"].append(np.degrees(curve.max()))
         out[name] = {k: float(np.median(v)) for k, v in roms.items()}
     return out

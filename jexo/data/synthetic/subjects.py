@@ -17,6 +17,8 @@ from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
 COHORT_HEIGHT_M = (1.74, 0.08)  # mean, sd (paper Sec. II-B)
 COHORT_MASS_KG = (70.0, 10.6)
 REFERENCE_HEIGHT_M = 1.74  # the height at which the X2's segment lengths fit
+STANCE_KNEE_SD_DEG = 3.0
+SWING_SCALE_SD = 0.07
 
 
 @dataclass(frozen=True)
@@ -29,7 +31,11 @@ class Subject:
     ``clearance_m`` is the ankle clearance at 1.35 m/s on level ground, ``asymmetry`` the
     fractional difference of left vs right step length (and, a quarter of it, step time),
     ``variability`` the stride-to-stride coefficient of variation of step length and time,
-    ``trunk_lean_rad`` the habitual forward lean with the backpack.
+    ``trunk_lean_rad`` the habitual forward lean with the backpack. ``stance_knee_rad``
+    shifts the stance knee flexion (contact, loading, mid- and late stance: a habitually
+    more flexed or straighter knee), ``swing_scale`` scales the swing (foot lift, heel rise
+    and late-stance knee flexion); with ``step_length_scale`` they give the cohort the
+    inter-subject spread of real gait (Schwartz et al. 2008: SD ~6 deg of hip and knee).
     """
 
     id: str
@@ -44,6 +50,8 @@ class Subject:
     asymmetry: float = 0.0
     variability: float = 0.02
     trunk_lean_rad: float = 0.06
+    stance_knee_rad: float = 0.0
+    swing_scale: float = 1.0
     sex: str = "f"
     age_years: float = 30.0
 
@@ -79,5 +87,9 @@ def sample_subjects(n: int, seed: int) -> list[Subject]:
             trunk_lean_rad=float(np.radians(np.clip(rng.normal(4.0, 2.0), 0.0, 9.0))),
             sex=("m", "f")[int(rng.integers(2))],
             age_years=float(np.clip(rng.normal(29.8, 6.8), 20, 50)),  # paper Sec. II-B
+            stance_knee_rad=float(np.radians(np.clip(rng.normal(0.0, STANCE_KNEE_SD_DEG),
+                                                     -2.5 * STANCE_KNEE_SD_DEG,
+                                                     2.5 * STANCE_KNEE_SD_DEG))),
+            swing_scale=float(np.clip(rng.normal(1.0, SWING_SCALE_SD), 0.8, 1.2)),
         ))
     return subjects
