@@ -7,7 +7,10 @@ import pytest
 from sim_tiny import run
 
 from jexo.names import WINDOW_LENGTH
+from jexo.sim.metrics import finalize, init_accumulator
 from jexo.sim.rollout import GRID_US, RolloutConfig
+
+METRICS = set(finalize(init_accumulator()))
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +22,9 @@ def test_every_condition_walks_without_falling(sweep):
     rows, _ = sweep
     assert len(rows) == 4
     for row in rows:
-        numbers = [v for v in row.values() if isinstance(v, float)]
-        assert np.all(np.isfinite(numbers)), row
+        # Tracking columns are NaN here: 1.5 s holds no complete stride after settling.
+        numbers = [v for k, v in row.items() if isinstance(v, float) and k in METRICS]
+        assert len(numbers) > 20 and np.all(np.isfinite(numbers)), row
         assert not row["fell"] and not row["unstable"], row
         assert row["fallback_share"] == 0.0
         # Walking at 0.14 m/s: hips and knees move a plausible range (0.1-1.5 rad).

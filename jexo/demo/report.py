@@ -85,6 +85,9 @@ def write_report(out: Path, train: dict, eval_summary: dict, loop_summary: dict)
                          f"{_fmt(seg['power_knee_w'])} | {_fmt(seg['rom_hip_deg'])} | "
                          f"{_fmt(seg['rom_knee_deg'])} | {_fmt(seg.get('falls'))} |")
     lines += command_response_section(eval_summary.get("external", {}).get("command_response"))
+    if loop_summary.get("findings_md"):
+        lines += ["", "## The paper's findings per virtual subject (closed loop, MJX)", "",
+                  *loop_summary["findings_md"]]
     figures = [*eval_summary.get("validation", {}).get("plots", []),
                *loop_summary.get("plots", [])]
     if figures:

@@ -32,12 +32,14 @@ class DemoConfig:
     eval_samples: int = 64
     sim_segment_s: float = 6.0  # simulated seconds per protocol segment
     sim_samples: int = 64  # Monte-Carlo samples per controller step in the closed loop
+    findings_subjects: int = 20  # the paper's findings checked per subject (jexo.sim.findings)
+    findings_s: float = 18.0  # simulated seconds per setting (5 settling strides + measure)
     seed: int = 0
 
     @classmethod
     def quick(cls) -> DemoConfig:
         return cls(minutes=1.5, train_preset="tiny", eval_windows=800, eval_samples=32,
-                   sim_segment_s=3.0, sim_samples=32)
+                   sim_segment_s=3.0, sim_samples=32, findings_subjects=1, findings_s=6.0)
 
 
 def run_demo(out: str | Path, config: DemoConfig, *, force: bool = False,
@@ -62,7 +64,9 @@ def run_demo(out: str | Path, config: DemoConfig, *, force: bool = False,
                                          "samples": config.eval_samples, **cohort_params},
                             lambda d: _evaluate(d, run_dir, cohort, train_summary, config))
     _, loop_summary = stage("closed_loop", {"segment_s": config.sim_segment_s,
-                                            "samples": config.sim_samples, **cohort_params},
+                                            "samples": config.sim_samples,
+                                            "findings_subjects": config.findings_subjects,
+                                            "findings_s": config.findings_s, **cohort_params},
                             lambda d: _closed_loop(d, run_dir, config))
     from jexo.demo.report import write_report
 
@@ -188,12 +192,31 @@ def _closed_loop(stage_dir: Path, run_dir: Path, config: DemoConfig) -> dict:
     power = {kind: {"mean": float(np.mean([s[f"power_{kind}"] for s in closed])),
                     "std": float(np.std([s[f"power_{kind}"] for s in closed]))}
              for kind in ("hip", "knee")}
+    # The paper's findings per subject, guided wearers (jexo.sim.findings): their power
+    # (mean +- sd over subjects) is the headline, as the paper's users let the exo lead.
+    from jexo.sim.findings import Protocol, markdown, run_protocol
+    from jexo.sim.sweep import write_table
+
+    print(f"[closed_loop] findings: {config.findings_subjects} subjects x 2 speeds x 6 settings")
+    protocol = Protocol(subjects=config.findings_subjects, duration_s=config.findings_s,
+                        seed=config.seed + EXTERNAL_SEED_OFFSET)
+    rows_f, findings = run_protocol(model, params, controller, protocol)
+    write_table(rows_f, stage_dir / "findings")
+    (stage_dir / "findings.json").write_text(json.dumps(findings, indent=1) + "\n")
+    figures.append(plots.plot_commanded_vs_realized(rows_f, stage_dir / "commanded_vs_realized.png",
+                                                    title="guided wearers, paper protocol"))
+    figures.append(plots.plot_findings(rows_f, findings, stage_dir / "findings_per_subject.png"))
+    power = {kind: {"mean": findings["power_w"][kind]["mean"],
+                    "std": findings["power_w"][kind]["std"]} for kind in ("hip", "knee")}
     rows = [{"name": f"{s['subject']}: {s['name']}", "power_hip_w": s["power_hip"],
              "power_knee_w": s["power_knee"], "rom_hip_deg": float(np.degrees(s["rom_hip"])),
              "rom_knee_deg": float(np.degrees(s["rom_knee"])),
              "falls": int(bool(s.get("fell", False)))} for s in segments]
     (stage_dir / "segments.json").write_text(json.dumps(segments, indent=1) + "\n")
-    return {"power_w": power, "segments": rows, "plots": [str(f) for f in figures]}
+    return {"power_w": power, "segments": rows, "plots": [str(f) for f in figures],
+            "findings_md": markdown(findings),
+            "findings": [{k: f[k] for k in ("claim", "holds", "n", "delta_median", "unit")}
+                         for f in findings["findings"]]}
 
 
 def _dots(label: str):

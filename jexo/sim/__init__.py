@@ -1,10 +1,12 @@
 """jexo.sim: the X2 and its wearer in MJX, closed-loop batch rollouts of the controller, sweeps.
 
 Modules: ``anthropometry`` (segment inertials), ``x2_model`` (the MJX model per subject),
-``terrain`` (level, ramps, stairs), ``human`` (the virtual wearer and the harness), ``plan``
-(conditions: intent, harness path, command schedule), ``rollout`` (one closed loop as a
-``lax.scan``, vmapped and sharded over conditions), ``metrics``, ``sweep`` (designs, tables),
-``plots`` (the paper's Figs. 2, 4, 5) and ``scenario`` (the Fig. 2 protocol, stairs).
+``terrain`` (level, ramps, stairs), ``human`` (the virtual wearer, from healthy and self-willed
+to weak and guided, and the harness), ``plan`` (conditions: intent, harness path, command
+schedule), ``rollout`` (one closed loop as a ``lax.scan``, vmapped and sharded over
+conditions), ``metrics``, ``tracking`` (the stride features walked, by the logs' definitions),
+``sweep`` (designs, tables), ``findings`` (the paper's findings per subject), ``plots`` (the
+paper's Figs. 2, 4, 5; commanded vs realized) and ``scenario`` (the Fig. 2 protocol, stairs).
 """
 
 from __future__ import annotations
