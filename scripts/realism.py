@@ -67,6 +67,11 @@ def main() -> int:
     print(f"Level walking per Schwartz 2008 speed group: {args.subjects} virtual subjects "
           "(generated / real +- SD; ! = outside the goal)")
     print(speed_realism.format_group_table(groups))
+    print("inter-subject SD (cycle mean of the per-phase SD) generated / real: " + ", ".join(
+        f"{g} hip {groups[g]['generated']['hip_curve_sd']:.1f}/"
+        f"{groups[g]['real']['hip_rom_sd']:.1f} knee "
+        f"{groups[g]['generated']['knee_curve_sd']:.1f}/{groups[g]['real']['knee_rom_sd']:.1f}"
+        for g in GROUPS))
     sweep = speed_sweep(subjects[:5], args.seed)
     print("\nSpeed sweep (cohort of 5; below v* 0.17 the extrapolation rule of norms.py)")
     print(f"{'v m/s':>6}{'v*':>6}{'hip ROM':>9}{'knee ROM':>9}{'knee pk':>9}{'stance':>8}"

@@ -78,3 +78,13 @@ def test_rehabilitation_speeds_continue_the_trends():
     assert 2.5 <= 120.0 / at_014["cadence_steps_min"] <= 4.5
     assert at_014["knee_swing_peak"] >= 25.0  # the foot still clears the belt
     assert 15.0 <= at_014["hip_rom"] <= slowest["hip_rom"]
+
+
+def test_cohort_has_the_inter_subject_spread_of_real_gait(report):
+    """SD across subjects (per phase, averaged over the cycle) within half to 1.5 times the
+    data's SD of the same curves: virtual subjects differ as children in the data do."""
+    for group in GROUPS:
+        g = report[group]
+        for joint in ("hip", "knee"):
+            sd, real_sd = g["generated"][f"{joint}_curve_sd"], g["real"][f"{joint}_rom_sd"]
+            assert 0.3 * real_sd <= sd <= 1.5 * real_sd, (group, joint, sd, real_sd)

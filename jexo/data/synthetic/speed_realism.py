@@ -121,6 +121,10 @@ def group_report(subjects: list[Subject], seed: int = 0, groups=GROUPS) -> dict:
         gen.update({f"{key}_subject_sd": float(np.std([r[key] for r in runs]))
                     for key in ("hip_rom", "knee_rom", "knee_swing_peak")})
         curves = {j: np.mean([r[f"{j}_curve"] for r in runs], axis=0) for j in ("hip", "knee")}
+        # Inter-subject spread, as the data's: SD across subjects per phase, cycle mean.
+        gen.update({f"{j}_curve_sd": float(np.mean(np.std([r[f"{j}_curve"] for r in runs],
+                                                           axis=0)))
+                    for j in ("hip", "knee")})
         metric = _curve_metrics(curves["hip"], curves["knee"])
         gen.update(metric)  # metrics of the cohort mean curve, as the real ones are
         r = {j: float(np.corrcoef(curves[j], data[group][f"{j}_mean"])[0, 1])

@@ -17,8 +17,9 @@ from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
 COHORT_HEIGHT_M = (1.74, 0.08)  # mean, sd (paper Sec. II-B)
 COHORT_MASS_KG = (70.0, 10.6)
 REFERENCE_HEIGHT_M = 1.74  # the height at which the X2's segment lengths fit
-STANCE_KNEE_SD_DEG = 3.0
-SWING_SCALE_SD = 0.07
+STANCE_KNEE_SD_DEG = 5.0
+SWING_SCALE_SD = 0.08
+TRUNK_LEAN_SD_DEG = 3.5  # with the backpack; the hip is measured against it
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,8 @@ def sample_subjects(n: int, seed: int) -> list[Subject]:
             clearance_m=float(np.clip(rng.normal(0.12, 0.012), 0.09, 0.15)),
             asymmetry=float(rng.normal(0.0, 0.02)),
             variability=float(np.clip(rng.normal(0.022, 0.006), 0.01, 0.04)),
-            trunk_lean_rad=float(np.radians(np.clip(rng.normal(4.0, 2.0), 0.0, 9.0))),
+            trunk_lean_rad=float(np.radians(np.clip(rng.normal(4.0, TRUNK_LEAN_SD_DEG), -2.0,
+                                                    12.0))),
             sex=("m", "f")[int(rng.integers(2))],
             age_years=float(np.clip(rng.normal(29.8, 6.8), 20, 50)),  # paper Sec. II-B
             stance_knee_rad=float(np.radians(np.clip(rng.normal(0.0, STANCE_KNEE_SD_DEG),
