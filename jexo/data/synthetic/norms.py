@@ -93,6 +93,7 @@ STEP_LENGTH_COEFFICIENT, STEP_LENGTH_EXPONENT = 1.085, 0.4275
 STANCE_FIT = (0.5566, 0.2953, 0.1952)
 STANCE_MAX = 0.75
 ADULT_STANCE_OFFSET = 0.015
+MIN_STANCE_KNEE = math.radians(0.5)
 SHAPE_KNOTS = (0.033, 0.100, 0.172, 0.290, 0.429, 0.560, 0.694)
 LEVEL_SHAPE = {  # angles in degrees, fractions of the stride or the stance, metres
     "heel_off": (0.7821, 0.7116, 0.7504, 0.7862, 0.8206, 0.8332, 0.845),  # fraction of stance
@@ -200,10 +201,14 @@ def step_norms(subject: Subject, segment: Segment) -> StepNorms:
         toe_off_pitch=toe_off,
         foot_flat=shape["foot_flat"] + 0.004 * down,
         heel_off=(shape["heel_off"] - 0.01 * up) * stance,
-        knee_contact=shape["knee_contact"] + knee + deg(0.8 * up + 0.3 * down),
-        knee_loading=shape["knee_loading"] + knee + deg(0.5 * up + 1.5 * down),
-        knee_midstance=shape["knee_midstance"] + knee + deg(0.5 * up + 1.0 * down),
-        knee_pre_swing=shape["knee_pre_swing"] + knee + deg(1.0 * down),
+        # A straighter-kneed subject still flexes (the reach is even in the knee angle).
+        knee_contact=max(shape["knee_contact"] + knee, MIN_STANCE_KNEE) + deg(0.8 * up
+                                                                             + 0.3 * down),
+        knee_loading=max(shape["knee_loading"] + knee, MIN_STANCE_KNEE) + deg(0.5 * up
+                                                                             + 1.5 * down),
+        knee_midstance=max(shape["knee_midstance"] + knee, MIN_STANCE_KNEE) + deg(0.5 * up
+                                                                                 + 1.0 * down),
+        knee_pre_swing=max(shape["knee_pre_swing"] + knee, MIN_STANCE_KNEE) + deg(1.0 * down),
         knee_late=shape["knee_late"] * swing + deg(1.0 * down),
         lean=shape["lean"] + deg(0.5 * up - 0.2 * down),
         swing_peak=shape["swing_peak"],
