@@ -38,6 +38,9 @@ class OptimConfig:
     # Cosine decay of the rate over max_epochs down to this fraction (1: constant, as Keras'
     # Adam; short CPU schedules converge further with a decay).
     final_lr_fraction: float = 1.0
+    # Training loss: None = MSE (the paper); a threshold = Huber, closer to the MAE the
+    # features are judged by where a label cannot be seen from the window (heavy tails).
+    huber_delta: float | None = None
 
     def __post_init__(self):
         if self.learning_rate <= 0 or self.batch_size < 1 or self.max_epochs < 1:
@@ -84,10 +87,14 @@ _DEFAULT = TrainConfig(
     # window and member forward, GEMMs only, so full epochs fit the CPU budget.
     fem=FEMConfig(arch="conv", conv_widths=(64, 64, 64), conv_kernel=5,
                   conv_dilations=(1, 2, 2), dense=128),
-    fem_optim=OptimConfig(learning_rate=2e-3, batch_size=256, max_epochs=12, patience=4,
+    fem_optim=OptimConfig(learning_rate=2e-3, batch_size=256, max_epochs=10, patience=4,
                           final_lr_fraction=0.05),
-    cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=25, patience=4,
-                          max_steps_per_epoch=40, final_lr_fraction=0.1),
+    # The CPM underfits with the paper's regularisation and 1000 steps (joint-velocity R2
+    # 0.5-0.65 on TRAINING users, while a 10-nearest-neighbour regression on the same
+    # features reaches 0.82-0.90 on unseen ones): no dropout, light L2, 3.6x the steps.
+    cpm=CPMConfig(dropout=0.0, l2=1e-5),
+    cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=30, patience=6,
+                          max_steps_per_epoch=120, final_lr_fraction=0.03),
     max_validation_samples=2000,
     sigma_max_samples=64,
 )

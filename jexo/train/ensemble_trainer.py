@@ -74,8 +74,8 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
                           penalty_fn: Callable[[PyTree], jax.Array] | None = None,
                           eval_chunk: int = 1024, multi_output: bool = False,
                           targets: int | None = None,
-                          members_apply: Callable[..., jax.Array] | None = None
-                          ) -> EnsembleTrainer:
+                          members_apply: Callable[..., jax.Array] | None = None,
+                          huber_delta: float | None = None) -> EnsembleTrainer:
     """Build the trainer for one kind of head.
 
     Args:
@@ -94,6 +94,8 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
             (per-head nets only). The step then differentiates the sum of the per-net losses
             once (each net's gradient, as nets share nothing) instead of vmapping a per-net
             step: the batched layout of ``jexo.models.fem_batched``.
+        huber_delta: train on the Huber loss with this threshold (normalised units)
+            instead of the MSE; validation losses (early stopping) stay MSE.
 
     Returns:
         An :class:`EnsembleTrainer`; ``update`` and ``train_epoch`` are jitted.
@@ -104,6 +106,13 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         vv = lambda f, **kw: jax.vmap(f, **kw)  # noqa: E731  (member)
     else:
         vv = lambda f, **kw: jax.vmap(jax.vmap(f, **kw), **kw)  # noqa: E731  (member, head)
+
+    def residual_loss(r: jax.Array) -> jax.Array:
+        """Squared error, or 2 x Huber (equal to it below the threshold)."""
+        if huber_delta is None:
+            return r ** 2
+        a = jnp.abs(r)
+        return jnp.where(a <= huber_delta, r ** 2, huber_delta * (2 * a - huber_delta))
 
     def where_net(active: jax.Array, new: PyTree, old: PyTree) -> PyTree:
         """Per-net select; a multi-output net's leaves have the member axis only."""
@@ -131,7 +140,7 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         """Weighted MSE of one net on one batch: x (B, ...), y (B,) or (B, K), w (B,)."""
         keys = jax.random.split(key, y.shape[0])
         pred = jax.vmap(lambda xi, ki: apply_fn(params, xi, key=ki, train=True))(x, keys)
-        sq = (pred - y) ** 2
+        sq = residual_loss(pred - y)
         sq = jnp.mean(sq, axis=-1) if multi_output else sq
         mse = jnp.sum(w * sq) / jnp.maximum(jnp.sum(w), 1.0)
         return mse + (penalty_fn(params) if penalty_fn is not None else 0.0)
@@ -144,7 +153,7 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
     # heads share x and w; members have their own x, y, w.
     def batched_loss(params, x, y, w, key):
         pred = members_apply(params, x, key=key)  # (M, H, B)
-        sq = (pred - jnp.swapaxes(y, 1, 2)) ** 2
+        sq = residual_loss(pred - jnp.swapaxes(y, 1, 2))
         per_net = jnp.sum(w[:, None, :] * sq, -1) / jnp.maximum(jnp.sum(w, -1), 1.0)[:, None]
         if penalty_fn is not None:
             per_net = per_net + vv(penalty_fn)(params)

@@ -58,7 +58,8 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
     trainer = make_ensemble_trainer(apply_fn, optax.adam(learning_rate(optim, sample_mask)),
                                     patience=optim.patience, min_delta=optim.min_delta,
                                     penalty_fn=penalty_fn, multi_output=multi_output,
-                                    targets=len(head_names), members_apply=members_apply)
+                                    targets=len(head_names), members_apply=members_apply,
+                                    huber_delta=optim.huber_delta)
     state = trainer.init(params)
     members, heads = state.active.shape
     x, y = jnp.asarray(x), jnp.asarray(y)
