@@ -142,8 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     report = {"cohort": str(args.cohort), "trials": len(paths), **summarise(rows)}
     _print_matrix("all strides", report["all"])
     for name, block in (("all", report["all"]), ("instructed", report["instructed"])):
-        print(f"ranges ({name}): " + ", ".join(f"{v} {lo}..{hi}"
-                                               for v, (lo, hi) in block["ranges"].items()))
+        if block["r"] is not None:
+            print(f"ranges ({name}): " + ", ".join(f"{v} {lo}..{hi}"
+                                                   for v, (lo, hi) in block["ranges"].items()))
     _print_matrix("level walking", report["level"])
     _print_matrix("self-selected strides", report["self_selected"])
     _print_matrix("instructed strides", report["instructed"])
