@@ -20,7 +20,7 @@ from jexo.data.synthetic.subjects import sample_subjects
 
 @pytest.fixture(scope="module")
 def report():
-    return group_report(sample_subjects(4, 17), seed=2)
+    return group_report(sample_subjects(9, 17), seed=2)  # the default cohort size
 
 
 @pytest.mark.parametrize("group", GROUPS)
