@@ -16,7 +16,11 @@ The feasible joint space (features as :mod:`jexo.data.features` defines them):
   STRIDE_OVER_STEPS`: the foot-roll offsets), so v ~ u / 2.14 whatever the step length: v
   is set by the belt speed, and "quicker / slower" is realised as a belt speed change.
   Only transient strides (a change of instruction or speed) and left/right asymmetry move v
-  off u / 2.14 at a fixed speed.
+  off u / 2.14 at a fixed speed: with steps l_L, l_R sharing one stride time
+  T = 1.07 (l_L + l_R) / u, v_L = u l_L / (1.07 (l_L + l_R)). The protocol uses the
+  transients (every instruction change) and each subject's own small asymmetry (+-2 %);
+  an instructed asymmetry ("a longer step with the left leg") would move v_L at a fixed
+  belt speed by the same fraction as l_L, and is left for later.
 - l and u are independent within the cadence a person can walk: stride time
   T = 2.14 l / u within :data:`STRIDE_TIME_RANGE_S` (0.8 s: ~150 steps/min, the fast end of
   healthy cadence; 5 s: 24 steps/min, slower than the 0.1 m/s treadmill walking of stroke
