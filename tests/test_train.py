@@ -162,6 +162,28 @@ def test_training_epochs_reduce_every_nets_validation_loss(trainer):
     assert np.all(np.asarray(state.best_loss) < 0.6 * first)
 
 
+def test_huber_loss_is_the_mse_below_its_threshold_and_linear_above(trainer):
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(M, B, 12)).astype(np.float32)
+    y = rng.uniform(-0.8, 0.8, size=(M, B, H)).astype(np.float32)
+    w = np.ones((M, B), np.float32)
+    state = trainer.init(stacked_params())
+    wide = make_ensemble_trainer(apply_head, optax.adam(1e-2), patience=PATIENCE,
+                                 huber_delta=10.0)  # every residual below it: plain MSE
+    for a, b in zip(jax.tree.leaves(trainer.update(state, x, y, w, jax.random.key(0))),
+                    jax.tree.leaves(wide.update(wide.init(stacked_params()), x, y, w,
+                                                jax.random.key(0))), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6)
+    narrow = make_ensemble_trainer(apply_head, optax.sgd(1.0), patience=PATIENCE,
+                                   huber_delta=1e-3)
+    _, loss = narrow.update(narrow.init(stacked_params()), x, y, w, jax.random.key(0))
+    pred = jax.vmap(jax.vmap(lambda p, xs: jax.vmap(lambda xi: apply_head(p, xi))(xs),
+                             in_axes=(0, None)))(stacked_params(), jnp.asarray(x))  # (M,H,B)
+    r = np.abs(np.asarray(pred) - np.swapaxes(y, 1, 2))
+    assert r.min() > 1e-3  # all residuals in the linear part: loss = mean(d (2|r| - d))
+    np.testing.assert_allclose(loss, np.mean(1e-3 * (2 * r - 1e-3), axis=-1), rtol=1e-4)
+
+
 def test_multi_output_stacked_step_equals_sequential_member_steps():
     """The default design's trainer: one net per member, all K targets, mean MSE over K."""
     from functools import partial
