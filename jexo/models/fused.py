@@ -18,8 +18,9 @@ Same params, same signatures, same numbers (float32 tolerance) as ``fem_ensemble
 - ``"pallas"`` (GPU; CPU only interpreted, for tests): ``"xla"`` with each bi-LSTM layer of
   all heads as ONE Pallas kernel launch that keeps the state on chip for all T steps
   (``jexo.models.pallas_lstm``) instead of a while loop of launches.
-- ``"fast"`` on a GPU: ``"xla"`` with bf16 GEMM operands (f32 accumulation and state)
-  and, for few windows, the recurrent matvec as a multiply-reduce XLA fuses with the gates.
+- ``"fast"`` on a GPU: ``"pallas"``'s FEM with the CPM GEMMs on bf16 operands and
+  activations (f32 accumulation). (``fem_ensemble_apply_xla_bf16``, the XLA FEM with bf16
+  GEMMs and a fused multiply-reduce matvec for few windows, measured slower on an H100.)
 - ``"reference"``: ``jexo.models.ensemble`` itself (vmap of the single-net heads).
 - ``"auto"``: ``"kernel"`` on a CPU backend where it builds, else ``"xla"`` (never
   ``"fast"``: reduced precision is opted into).
@@ -372,8 +373,8 @@ def ensemble_fns(impl: str = "auto"):
         return fem_ensemble_apply_kernel, cpm_ensemble_apply_kernel
     if impl == "fast" and jax.default_backend() == "cpu":
         return fem_ensemble_apply_fast, cpm_ensemble_apply_fast
-    if impl == "fast":
-        return fem_ensemble_apply_xla_bf16, cpm_ensemble_apply_xla_bf16
+    if impl == "fast":  # GPU: the Pallas recurrence (measured fastest) + bf16 CPM GEMMs
+        return fem_ensemble_apply_pallas, cpm_ensemble_apply_xla_bf16
     if impl == "pallas":
         return fem_ensemble_apply_pallas, cpm_ensemble_apply_xla
     return fem_ensemble_apply_xla, cpm_ensemble_apply_xla
