@@ -25,7 +25,6 @@ from jexo.errors import ConfigError
 from jexo.models import fused
 from jexo.models.artefact import ControllerParams
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig
-from jexo.models.ensemble import fem_arch, fem_ensemble_apply
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig
 from jexo.propagate.command import CommandArrays, apply_command
 from jexo.propagate.gaussian import fit_normal
@@ -89,9 +88,7 @@ def feature_gaussian(params: ControllerParams, window: Array,
     sigma_f is the members' spread times the artefact's calibrated ``feature_sigma_scale``
     (beyond the paper: six members alone under-state the error; ones leave it as is).
     """
-    fem_apply, _ = fused.ensemble_fns(config.impl)
-    if fem_arch(params.fem) != "bilstm":  # no fused path for other designs (yet): vmap
-        fem_apply = fem_ensemble_apply
+    fem_apply, _ = fused.ensemble_fns(config.impl)  # every impl takes either FEM design
     normalised = fem_apply(params.fem, params.channel_norm.normalize(window), config.fem)
     mu_f, sigma_f = fit_normal(params.feature_scale.denormalize(normalised), axis=0)
     return mu_f, sigma_f * params.feature_sigma_scale
