@@ -26,7 +26,8 @@ from jexo.sim.sweep import _cohort, add_tracking, conditions, design, parse_spec
 from jexo.sim.x2_model import put_model
 from jexo.x2_constants import D_S, K_S
 
-SPEED, DURATION, CLEARANCE = 0.4, 10.0, 0.14
+# 13 s at 0.4 m/s: ~6 strides per leg (the generator's slow strides last ~2.15 s), 5 settle.
+SPEED, DURATION, CLEARANCE = 0.4, 13.0, 0.14
 SPEC = (f"guidance=0,0.3,1;strength=1,0.3;clearance={CLEARANCE};speed={SPEED};"
         f"duration={DURATION}")
 
@@ -37,6 +38,10 @@ def playback(params, window, command, key):
     zeros = jnp.zeros(len(FEATURES), window.dtype)
     return Reference(zeros, zeros, params["theta"][i], params["dtheta"][i],
                      jnp.asarray(K_S, window.dtype), jnp.asarray(D_S, window.dtype))
+
+
+# One compile of the closed loop (~30 s on 2 cores) and 3 x 13 s of simulated walking.
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
