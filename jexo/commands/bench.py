@@ -19,9 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="few repeats, h=32 and N=32,256 only (smoke test)")
     parser.add_argument("--impl", default="kernel,xla,reference",
-                        help="comma list of ensemble impls: kernel, fast (bf16/AMX), xla, "
-                        "reference, auto (default: %(default)s; kernel and fast are skipped "
-                        "where the C++ kernels cannot build)")
+                        help="comma list of ensemble impls: kernel, fast (bf16/AMX on a CPU), "
+                        "xla, pallas (GPU), reference, auto (default: %(default)s; kernel and "
+                        "fast are skipped on a CPU where the C++ kernels cannot build)")
     parser.add_argument("--arch", default="paper",
                         help="comma list of controller architectures: paper (72 bi-LSTM FEM "
                         "heads), default (the default preset's conv FEM) (default: %(default)s)")
@@ -48,8 +48,11 @@ def _impls(text: str) -> list[str]:
     bad = [i for i in impls if i not in fused.IMPLS]
     if bad:
         raise ConfigError(f"--impl: unknown {bad}; known: {', '.join(fused.IMPLS)}")
-    if not cpu_kernels.kernels_available():
-        for name in set(impls) & set(fused.KERNEL_IMPLS):
+    import jax
+
+    if not cpu_kernels.kernels_available():  # "fast" needs them on a CPU backend only
+        needing = {"kernel", "fast"} if jax.default_backend() == "cpu" else {"kernel"}
+        for name in sorted(set(impls) & needing):
             print(f"bench: the C++ CPU kernels are unavailable here (no compiler?); "
                   f"skipping {name!r}")
             impls.remove(name)
