@@ -27,9 +27,10 @@ numbers place a wearer between today's healthy self-willed walker and a weak, gu
 
 - ``strength`` s in [0, 1]: the share of the healthy joint torque the wearer's hip and knee
   muscles produce. Weakness after stroke or spinal-cord injury is a loss of torque-generating
-  capacity of the affected joints (paretic-limb isokinetic joint torques of roughly 20-60 % of
-  healthy, e.g. Bohannon 2007, Top Stroke Rehabil 14(5); Jonkers et al. 2009, Gait Posture
-  29(1): paretic hip flexor/knee extensor power), modelled as a gain on everything the wearer
+  capacity of the affected joints (paretic-side joint torques are commonly a fraction,
+  roughly 20-60 %, of healthy values, e.g. Andrews & Bohannon 2000, Clin Rehabil 14(1); weak
+  hip and ankle power limits walking after stroke, Jonkers et al. 2009, Gait Posture 29(1)
+  129-137), modelled as a gain on everything the wearer
   produces, feedback and feedforward: ``tau_h = s tau_healthy``; the rest of the motion's
   torque comes from the X2's impedance or is missing (a weak leg sags onto the exo). The
   ankles (the wearer's own, the X2's are passive) keep levelling the foot at full strength.
@@ -42,11 +43,14 @@ numbers place a wearer between today's healthy self-willed walker and a weak, gu
   angles over the wearer's own gait phase (:data:`ADAPT_BINS` bins per cycle), the error e
   is what the wearer can feel, the exo's torque on the joint in radians of the nominal
   stiffness (``-tau_int / K_S``: zero when the exo is transparent, small when it is unsure),
-  averaged per phase bin over a stride and applied at the leg's next heel strike. g is the
-  learning rate (g = 0: today's wearer, the intent never changes; g = 1: the whole felt
-  error is taken up every stride, so a strong wearer's intent converges onto the reference
-  within a few strides, as the paper's users did); the retention f is 1 (no forgetting
-  within a session; Smith et al.'s slow process retains ~0.99 per trial). Reported rates of
+  averaged per phase bin over a leg's swing (weighted by how unloaded the foot plate is: in
+  stance the leg's posture is held by the ground and the harness, an error the wearer
+  cannot remove, and learning from it only winds the offset up) and applied, smoothed over
+  neighbouring bins, at the leg's next heel strike. g is the learning rate (g = 0: today's
+  wearer, the intent never changes; g = 1: the whole felt error is taken up every stride, so
+  a strong wearer's intent converges onto the reference within a few strides, as the paper's
+  users did); the retention f is 1 (no forgetting within a session; Smith et al.'s slow
+  process retains ~0.99 per trial). Reported rates of
   locomotor adaptation (split-belt treadmill, Reisman et al. 2005, J Neurophysiol 94,
   2403-2415: tens of strides) correspond to g of about 0.05-0.3: g = 1 is the upper end.
   Because the stride length on a treadmill is fixed by the belt speed times the stride
