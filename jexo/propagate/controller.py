@@ -35,8 +35,9 @@ class Controller:
         self.params = params
         self.meta = meta
         self.config = config
-        # The impl's own layout (e.g. bf16 FEM dense weights for "fast"), made once.
-        self._run_params = fused.prepare_params(params, config.impl)
+        # What the jitted step is called with: the impl's own layout (e.g. bf16 FEM dense
+        # weights for "fast"), made once; `params` stays the artefact's float32 arrays.
+        self.run_params = fused.prepare_params(params, config.impl)
         self._step = jit_step(config)
         self._step_batch = batched_step(config)
         self._default_key = jax.random.key(DEFAULT_SEED)
@@ -52,7 +53,7 @@ class Controller:
              key: Array | None = None) -> Reference:
         """One step on a physical window (30, 15); see :func:`jexo.propagate.step.step`."""
         key = self._default_key if key is None else key
-        return self._step(self._run_params, jnp.asarray(window, jnp.float32),
+        return self._step(self.run_params, jnp.asarray(window, jnp.float32),
                           as_command_arrays(command), key)
 
     def step_batch(self, windows, commands=None, keys: Array | None = None) -> Reference:
@@ -67,7 +68,7 @@ class Controller:
             commands = stack_commands(commands)
         if keys is None:
             keys = jnp.broadcast_to(self._default_key, (batch,))
-        return self._step_batch(self._run_params, windows, commands, keys)
+        return self._step_batch(self.run_params, windows, commands, keys)
 
     def __repr__(self) -> str:
         c = self.config

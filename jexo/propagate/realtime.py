@@ -325,7 +325,7 @@ class RealtimeController:
         self.reset()
         # Compile now, with the argument types push uses (numpy inputs, this state's types).
         warm = Sample(np.float32(0.0), np.zeros(len(RAW_COLUMNS), np.float32))
-        jax.block_until_ready(self._serve(controller.params, self.state, warm, self.command,
+        jax.block_until_ready(self._serve(controller.run_params, self.state, warm, self.command,
                                           self._key))
 
     def reset(self) -> None:
@@ -359,7 +359,7 @@ class RealtimeController:
         dt = 0.0 if self._last_time is None else float(t) - self._last_time
         steps_before = int(self.state.counters.steps)
         start = time.perf_counter()
-        state, reference = self._serve(self.controller.params, self.state,
+        state, reference = self._serve(self.controller.run_params, self.state,
                                        Sample(np.float32(dt), values), self.command,
                                        self._key if key is None else key)
         reference, status, steps, self_selected = jax.device_get(
