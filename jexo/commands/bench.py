@@ -1,4 +1,5 @@
-"""``jexo bench latency|throughput``: time the controller, print a table, write JSON."""
+"""``jexo bench latency|throughput|accuracy``: time the controller (or check its numbers
+against float64), print a table, write JSON."""
 
 from __future__ import annotations
 
