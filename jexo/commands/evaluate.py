@@ -24,6 +24,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--command-windows", type=int, default=1200,
                         help="level-walking windows per subject stepped per commanded value "
                              "(default 1200)")
+    parser.add_argument("--command-source", choices=("controller", "cpm"), default="controller",
+                        help="what the sweeps step: the whole controller (default) or the CPMs "
+                             "alone on the subjects' own features (the CPM's share)")
     parser.add_argument("--command-samples", type=int, default=32,
                         help="Monte-Carlo samples per step in the sweeps (default 32)")
 
@@ -43,6 +46,7 @@ def run(args) -> int:
                       seed=args.seed, plots=args.plots, command_response=sweep,
                       segment_lengths=cr.segment_lengths_from_logs(args.data) if sweep else None,
                       command_samples=args.command_samples, command_windows=args.command_windows,
+                      command_source=args.command_source,
                       progress=_progress if sweep else None)
     if sweep:
         print(file=sys.stderr)

@@ -126,7 +126,8 @@ def predict(params: ControllerParams, windows: np.ndarray, features: np.ndarray,
 def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int | None = 4000,
              seed: int = 0, plots: str | Path | None = None, command_response: bool = False,
              segment_lengths: dict | None = None, command_samples: int = 32,
-             command_windows: int | None = 1200, progress=None) -> dict[str, Any]:
+             command_windows: int | None = 1200, command_source: str = "controller",
+             progress=None) -> dict[str, Any]:
     """Metrics of a controller on ``dataset`` (meant: subjects never seen in training).
 
     Args:
@@ -143,6 +144,8 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
             (``command_response.segment_lengths_from_logs``; the X2's where missing).
         command_samples: Monte-Carlo samples per step in the sweeps.
         command_windows: level-walking windows per subject stepped per commanded value.
+        command_source: ``"controller"`` (the whole step) or ``"cpm"`` (the CPMs alone on the
+            subjects' own features).
         progress: called with a line per commanded value.
     """
     params, meta = _controller(model)
@@ -172,7 +175,7 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
             response = cr.command_response((params, meta), dataset, segment_lengths,
                                            n_samples=command_samples, seed=seed,
                                            max_windows_per_subject=command_windows,
-                                           progress=progress)
+                                           source=command_source, progress=progress)
         except ValueError as error:  # e.g. no slow level walking among these subjects
             response = {"skipped": str(error)}
         result["command_response"] = response
