@@ -20,7 +20,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--model", required=True, metavar="RUN_DIR",
                         help="training run directory holding the controller artefact")
     parser.add_argument("--grid", required=True, metavar="SPEC",
-                        help='design, e.g. "clearance=0.06,0.10,0.14;subjects=4;duration=6"')
+                        help='design, e.g. "clearance=0.06,0.16;guidance=0,1;strength=1,0.3;'
+                             'subjects=4;duration=18" (factors also: speed, step_length, '
+                             'step_velocity, terrain=level,ramp_up,ramp_down,stairs_up,'
+                             'stairs_down, k_scale, closed, ...)')
     parser.add_argument("--out", default="sweep", metavar="DIR",
                         help="directory for results.json, results.csv and figures")
     parser.add_argument("--json", metavar="FILE", help="also write the results table here")
