@@ -275,6 +275,8 @@ def test_batched_paper_layout_equals_per_net_vmap_with_gradients():
         return jnp.swapaxes(out, 1, 2)
 
     np.testing.assert_allclose(fem_members_apply(params, x), per_net(params), atol=2e-6)
+    np.testing.assert_allclose(fem_members_apply(params, x, member_by_member=False),
+                               per_net(params), atol=2e-6)
     loss = lambda f: lambda p: jnp.sum((f(p) - y) ** 2)  # noqa: E731
     g_batched = jax.grad(loss(lambda p: fem_members_apply(p, x)))(params)
     g_ref = jax.grad(loss(per_net))(params)

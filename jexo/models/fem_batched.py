@@ -50,17 +50,32 @@ def _bilstm_layer(proj: jax.Array, w_rec: jax.Array, unroll: int) -> jax.Array:
     return jnp.moveaxis(both, 0, 1)
 
 
-def fem_members_apply(params, windows: jax.Array, *, unroll: int = 1) -> jax.Array:
+def fem_members_apply(params, windows: jax.Array, *, unroll: int = 1,
+                      member_by_member: bool = True) -> jax.Array:
     """All paper-design FEM nets on per-member batches.
 
     Args:
       params: stacked FEM ensemble, leaves (M, F, ...) (``fem_ensemble_init``).
       windows: (M, B, T, C) normalised windows, member m's batch in row m.
       unroll: ``lax.scan`` unroll of the recurrences (speed only).
+      member_by_member: run the members one after another (``lax.map``) so one recurrent
+        step's state (F 2 LSTMs x B x 4H) stays in cache; all 144 LSTMs at once stream
+        ~19 MB per step at h = 32 and B = 256 (speed only; the result is the same).
 
     Returns:
       (M, F, B) normalised features in [-1, 1].
     """
+    if member_by_member:
+        def one(args):
+            p, w = args
+            p = jax.tree_util.tree_map(lambda a: a[None], p)
+            return _all_members(p, w[None], unroll)[0]
+
+        return jax.lax.map(one, (params, windows))
+    return _all_members(params, windows, unroll)
+
+
+def _all_members(params, windows: jax.Array, unroll: int) -> jax.Array:
     members, features = params["out"]["b"].shape[:2]
     merge = lambda leaf: leaf.reshape(members * features, *leaf.shape[2:])  # noqa: E731
     l1, l2 = params["lstm1"], params["lstm2"]
