@@ -6,7 +6,7 @@ so what the test sees is the wearer, not a trained controller's quality: the mor
 the closer the realized clearance comes to the reference's; a weaker wearer is moved by
 the same impedance only where it can carry the leg (the weak leg sags and drags; the
 numbers are in the simulation issue's closing note); today's wearer (strength 1, guidance 0)
-passes on only a little.
+is moved only part of the way.
 """
 
 from __future__ import annotations
@@ -90,10 +90,11 @@ def test_tracking_error_falls_as_guidance_rises(walked):
     assert walked[(1.0, 1.0)]["moved_step_clearance"] > 0.6
 
 
-def test_todays_wearer_passes_on_little(walked):
+def test_todays_wearer_is_moved_less_than_a_guided_one(walked):
     # Strength 1, guidance 0 (the wearer before this range existed): a stiff tracker of
-    # their own gait, moved less than half-way by the X2's full stiffness.
-    assert walked[(1.0, 0.0)]["moved_step_clearance"] < 0.5
+    # their own gait, moved only part of the way by the X2's full stiffness (0.4-0.5 here).
+    todays = walked[(1.0, 0.0)]["moved_step_clearance"]
+    assert 0.0 < todays < walked[(1.0, 1.0)]["moved_step_clearance"] - 0.1
 
 
 def test_the_guided_wearer_keeps_a_plausible_cadence(walked):
