@@ -41,16 +41,13 @@ from jexo import names
 from jexo.data.channels import compute_channels
 from jexo.propagate.command import Command, CommandArrays, apply_command, as_command_arrays
 from jexo.propagate.controller import Controller
-from jexo.propagate.impedance import impedance_gains
-from jexo.propagate.montecarlo import propagate_monte_carlo
 from jexo.propagate.step import (
     DEFAULT_STEP_CONFIG,
     Reference,
     StepConfig,
-    cpm_ensemble_physical,
     feature_gaussian,
+    reference_from_features,
 )
-from jexo.propagate.unscented import propagate_unscented
 from jexo.x2_constants import HIP_LIMIT_DEG, KNEE_LIMIT_DEG, SHANK_LENGTH_M, THIGH_LENGTH_M
 
 # One raw sample: the log columns the 15 channels need, in this order (jexo convention).
@@ -266,15 +263,7 @@ def step_with_self_selected(params, window: Array, command: CommandArrays, key: 
     the self-selected gait needs them while the override hides them."""
     raw_mu, raw_sigma = feature_gaussian(params, window, config)
     mu_f, sigma_f = apply_command(raw_mu, raw_sigma, command)
-    ensemble = partial(cpm_ensemble_physical, params, config=config)
-    if config.mode == "mc":
-        mean, std = propagate_monte_carlo(ensemble, mu_f, sigma_f, key, config.n_samples)
-    else:
-        mean, std = propagate_unscented(ensemble, mu_f, sigma_f, config.unscented)
-    joints = params.k_s.shape[-1]
-    k, d = impedance_gains(std[:joints], std[joints:], params.sigma_max, params.k_s,
-                           params.d_s)
-    return Reference(mu_f, sigma_f, mean[:joints], mean[joints:], k, d), raw_mu
+    return reference_from_features(params, mu_f, sigma_f, key, config=config), raw_mu
 
 
 def make_serve_step(step_config: StepConfig = DEFAULT_STEP_CONFIG,

@@ -116,6 +116,13 @@ def step(params: ControllerParams, window: Array, command: CommandArrays, key: A
         config: static step configuration.
     """
     mu_f, sigma_f = apply_command(*feature_gaussian(params, window, config), command)
+    return reference_from_features(params, mu_f, sigma_f, key, config=config)
+
+
+def reference_from_features(params: ControllerParams, mu_f: Array, sigma_f: Array, key: Array,
+                            *, config: StepConfig = DEFAULT_STEP_CONFIG) -> Reference:
+    """The second half of :func:`step`: the (commanded) feature Gaussian -> CPM ensemble
+    (Monte-Carlo or sigma points) -> references, K and D."""
     ensemble = partial(cpm_ensemble_physical, params, config=config)
     if config.mode == "mc":
         mean, std = propagate_monte_carlo(ensemble, mu_f, sigma_f, key, config.n_samples)
