@@ -192,10 +192,19 @@ inline __m512 TanhV(__m512 z) {
 #endif
 
 #ifdef __AVX512F__
+// 16 weights as f32, from f32 or bf16 storage (bf16 = the high half of an f32).
+inline __m512 LoadW(__mmask16 m, const float* p) { return _mm512_maskz_loadu_ps(m, p); }
+inline __m512 LoadW(__mmask16 m, const uint16_t* p) {
+  const __m256i h = _mm256_maskz_loadu_epi16(m, p);
+  return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(h), 16));
+}
+
 // One row: c = act(bias + a @ w), 64 columns a pass, k split over two accumulator sets to
-// break the FMA dependency chain (the FEM dense layer: K = 1920, memory-bound).
-void GemvRow(const float* a, const float* w, const float* bias, int64_t k_dim, int64_t n_dim,
-             float* c, int act) {
+// break the FMA dependency chain (the FEM dense layer: K = 1920, memory-bound). W is float
+// or uint16_t (bf16 storage, f32 accumulation).
+template <typename W>
+void GemvRowT(const float* a, const W* w, const float* bias, int64_t k_dim, int64_t n_dim,
+              float* c, int act) {
   for (int64_t j0 = 0; j0 < n_dim; j0 += 64) {
     __mmask16 m[4];
     __m512 acc[2][4];
@@ -209,14 +218,14 @@ void GemvRow(const float* a, const float* w, const float* bias, int64_t k_dim, i
     for (; k + 2 <= k_dim; k += 2)
       for (int s = 0; s < 2; ++s) {
         const __m512 av = _mm512_set1_ps(a[k + s]);
-        const float* wr = w + (k + s) * n_dim + j0;
+        const W* wr = w + (k + s) * n_dim + j0;
         for (int v = 0; v < 4; ++v)
-          acc[s][v] = _mm512_fmadd_ps(av, _mm512_maskz_loadu_ps(m[v], wr + 16 * v), acc[s][v]);
+          acc[s][v] = _mm512_fmadd_ps(av, LoadW(m[v], wr + 16 * v), acc[s][v]);
       }
     for (; k < k_dim; ++k) {
       const __m512 av = _mm512_set1_ps(a[k]);
       for (int v = 0; v < 4; ++v)
-        acc[0][v] = _mm512_fmadd_ps(av, _mm512_maskz_loadu_ps(m[v], w + k * n_dim + j0 + 16 * v),
+        acc[0][v] = _mm512_fmadd_ps(av, LoadW(m[v], w + k * n_dim + j0 + 16 * v),
                                     acc[0][v]);
     }
     for (int v = 0; v < 4; ++v) {
@@ -226,6 +235,11 @@ void GemvRow(const float* a, const float* w, const float* bias, int64_t k_dim, i
       _mm512_mask_storeu_ps(c + j0 + 16 * v, m[v], r);
     }
   }
+}
+
+void GemvRow(const float* a, const float* w, const float* bias, int64_t k_dim, int64_t n_dim,
+             float* c, int act) {
+  GemvRowT(a, w, bias, k_dim, n_dim, c, act);
 }
 #endif
 
@@ -473,46 +487,11 @@ inline float FromBf16(uint16_t h) {
   return f;
 }
 
-#ifdef __AVX512F__
-inline __m512 LoadBf16(__mmask16 m, const uint16_t* p) {
-  const __m256i h = _mm256_maskz_loadu_epi16(m, p);
-  return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(h), 16));
-}
-#endif
-
 // c = act(bias + a @ w) for one row with w (K, N) stored as bf16, f32 accumulation.
 void GemvRowBf16(const float* a, const uint16_t* w, const float* bias, int64_t k_dim,
                  int64_t n_dim, float* c, int act) {
 #ifdef __AVX512F__
-  for (int64_t j0 = 0; j0 < n_dim; j0 += 64) {
-    __mmask16 m[4];
-    __m512 acc[2][4];
-    for (int v = 0; v < 4; ++v) {
-      const int64_t left = n_dim - j0 - 16 * v;
-      m[v] = left >= 16 ? 0xFFFF : (left <= 0 ? 0 : static_cast<__mmask16>((1u << left) - 1));
-      acc[0][v] = _mm512_maskz_loadu_ps(m[v], bias + j0 + 16 * v);
-      acc[1][v] = _mm512_setzero_ps();
-    }
-    int64_t k = 0;
-    for (; k + 2 <= k_dim; k += 2)
-      for (int s = 0; s < 2; ++s) {
-        const __m512 av = _mm512_set1_ps(a[k + s]);
-        const uint16_t* wr = w + (k + s) * n_dim + j0;
-        for (int v = 0; v < 4; ++v)
-          acc[s][v] = _mm512_fmadd_ps(av, LoadBf16(m[v], wr + 16 * v), acc[s][v]);
-      }
-    for (; k < k_dim; ++k) {
-      const __m512 av = _mm512_set1_ps(a[k]);
-      for (int v = 0; v < 4; ++v)
-        acc[0][v] = _mm512_fmadd_ps(av, LoadBf16(m[v], w + k * n_dim + j0 + 16 * v), acc[0][v]);
-    }
-    for (int v = 0; v < 4; ++v) {
-      __m512 r = _mm512_add_ps(acc[0][v], acc[1][v]);
-      if (act == kRelu) r = _mm512_max_ps(r, _mm512_setzero_ps());
-      if (act == kTanh) r = TanhV(r);
-      _mm512_mask_storeu_ps(c + j0 + 16 * v, m[v], r);
-    }
-  }
+  GemvRowT(a, w, bias, k_dim, n_dim, c, act);
 #else
   for (int64_t j = 0; j < n_dim; ++j) {
     float s = bias[j];
