@@ -24,9 +24,11 @@ import numpy as np
 from jexo.data.channels import derive_velocities
 from jexo.data.log import read_trial
 from jexo.models import ArtefactMeta, FEMConfig, init_controller_params, save_artefact
+from jexo.names import RAW_COLUMNS
 from jexo.propagate.command import Command
 from jexo.propagate.controller import load
-from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController
+from jexo.propagate.driver import RealtimeController
+from jexo.propagate.realtime import RealtimeConfig
 
 
 def random_artefact(run_dir: str, hidden: int) -> None:

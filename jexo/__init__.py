@@ -26,7 +26,7 @@ _LAZY = {
     "Reference": "jexo.propagate.step",
     "StepConfig": "jexo.propagate.step",
     "step": "jexo.propagate.step",
-    "RealtimeController": "jexo.propagate.realtime",
+    "RealtimeController": "jexo.propagate.driver",
     # data: the X2 log format and the pipeline
     "Trial": "jexo.data.log",
     "read_trial": "jexo.data.log",

@@ -33,6 +33,25 @@ LOG_COLUMNS = ("time", *JOINTS, *JOINT_VELOCITIES, "trunk", *INTERACTION_TORQUES
 TRIAL_CONDITIONS = ("level", "ramp_up", "ramp_down", "stairs_up", "stairs_down", "mixed")
 CONTROLLER_CONDITIONS = ("transparent", "assist")
 
+# --- One raw sensor sample: the 333 Hz stream's values, in this order ---------------------
+# The real-time loop's input, the UDP wire's sensor fields and the session recording's
+# columns (the X2 log's columns without time, velocities included).
+RAW_COLUMNS = (*JOINTS, *JOINT_VELOCITIES, "trunk", *INTERACTION_TORQUES, *FOOT_LOADS)
+
+# --- The status of each reply: the real-time loop's, the wire's and the page's -------------
+# The index is the code (the loop's int32 state, the wire's uint16). 0 = a fresh reference;
+# every other status is a safe fallback (K = D = 0, transparent). The loop never sets
+# "error" (the server's own: the controller raised).
+STATUSES = ("ok", "window_filling", "bad_sensor", "sensor_gap", "late", "error", "bad_output")
+OTHER_STATUS_CODE = 255  # a fallback a client's protocol version has no name for
+STATUS_CODES = {name: code for code, name in enumerate(STATUSES)} | {"other": OTHER_STATUS_CODE}
+
+
+def status_name(code: int) -> str:
+    """The name of a status code; ``"other"`` for a code without one."""
+    return STATUSES[code] if 0 <= code < len(STATUSES) else "other"
+
+
 # --- FEM input: 15 channels at 100 Hz ------------------------------------------------------
 # The paper's q = (theta, dtheta, theta_bp, tau_int, alpha, x, z). We keep the 4 joint angles,
 # 4 joint velocities, the trunk pitch, the 4 interaction torques, and the left ankle's
@@ -80,6 +99,7 @@ PHASE_ADVANCE_RANGE = (-25.0, 25.0)  # % of the gait cycle
 OUTPUTS = (*JOINTS, *JOINT_VELOCITIES)
 
 assert len(CHANNELS) == 15 and len(FEATURES) == 12 and len(OUTPUTS) == 8
+assert len(RAW_COLUMNS) == 15
 
 
 def feature_index(name: str) -> int:

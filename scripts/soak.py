@@ -363,7 +363,7 @@ def main() -> int:
             therapist.thread.join(timeout=5)
         process.terminate()
         process.wait(timeout=60)
-    from jexo.serve.protocol import STATUS_NAMES
+    from jexo.names import status_name
 
     codes, counts = np.unique(client["status"][client["status"] >= 0], return_counts=True)
     measured = int(np.isfinite(client["step_ms"]).sum())
@@ -393,7 +393,7 @@ def main() -> int:
         "server_path_ms": whole["server_path_latency"],
         "reply_send_ms": whole["send_latency"],
         "server_step_whole_run_ms": whole["step_latency"],
-        "statuses": {STATUS_NAMES.get(int(c), "other"): int(k)
+        "statuses": {status_name(int(c)): int(k)
                      for c, k in zip(codes, counts, strict=True)},
         "server": {k: server[k] for k in ("messages_in", "messages_out", "drops", "fallbacks",
                                           "samples_handled", "controller_steps",

@@ -98,7 +98,11 @@ def test_pack_refuses_wrong_lengths():
 
 
 def test_status_codes_round_trip_and_unknown_is_other():
-    assert all(p.STATUS_NAMES[code] == name for name, code in p.STATUS_CODES.items())
+    assert all(names.status_name(code) == name for name, code in names.STATUS_CODES.items())
+    table = DOC.read_text().split("### Status codes")[1].split("\n## ")[0]
+    documented = dict((name, int(code)) for code, name in
+                      re.findall(r"^\| (\d+) \| `(\w+)` \|", table, flags=re.MULTILINE))
+    assert documented == names.STATUS_CODES  # the table for humans is the code's table
     f = reference_fields()
     f["status"] = 77
     assert p.ReferenceMessage(**f).status_name == "other"

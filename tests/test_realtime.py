@@ -14,17 +14,17 @@ import pytest
 from propagate_fixtures import random_params
 
 from jexo.data.channels import compute_channels
+from jexo.names import RAW_COLUMNS
 from jexo.propagate.command import neutral_command
 from jexo.propagate.controller import Controller
+from jexo.propagate.driver import RealtimeController
 from jexo.propagate.realtime import (
     BAD_OUTPUT,
     BAD_SENSOR,
     OK,
-    RAW_COLUMNS,
     SENSOR_GAP,
     WINDOW_FILLING,
     RealtimeConfig,
-    RealtimeController,
     Sample,
     init_state,
     ordered_window,

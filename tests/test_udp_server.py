@@ -18,12 +18,11 @@ from _serve import generated_log, small_artefact
 from _serve import log_samples as read_samples
 
 from jexo.cli import main
-from jexo.names import FEATURES
-from jexo.propagate.realtime import RAW_COLUMNS
+from jexo.names import FEATURES, STATUS_CODES
+from jexo.propagate.driver import SensorClock
 from jexo.serve.client import Client
 from jexo.serve.protocol import (
     SENSOR_FIELDS,
-    STATUS_CODES,
     SensorMessage,
     pack_sensor,
     unpack_reference,
@@ -48,22 +47,21 @@ class RecordingSession(Session):
 
 
 class RecordingController:
-    """Passes samples to the real controller and keeps what it was given."""
+    """Passes samples to the real driver and keeps what it was given (and when)."""
 
-    def __init__(self, controller):
-        self.controller, self.samples = controller, []
+    def __init__(self, realtime):
+        self.__dict__.update(realtime=realtime, samples=[])
 
-    @property
-    def command(self):
-        return self.controller.command
+    def __getattr__(self, name):
+        return getattr(self.realtime, name)
 
-    @command.setter
-    def command(self, command):
-        self.controller.command = command
+    def __setattr__(self, name, value):
+        setattr(self.realtime, name, value)
 
-    def push(self, sample, t):
+    def push_after(self, sample, dt):
+        t = self.realtime.clock.last_time
         self.samples.append({"time": t, **dict(zip(SENSOR_FIELDS, sample, strict=True))})
-        return self.controller.push(sample, t)
+        return self.realtime.push_after(sample, dt)
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +118,7 @@ def test_c_client_round_trip(server, tmp_path, log_samples):
     assert done.returncode == 0, done.stderr
 
     # The server decoded exactly what C packed (same values, same order).
-    pushed = server.udp.controller.samples
+    pushed = server.udp.realtime.samples
     assert len(pushed) == len(samples)
     for got, sent in zip(pushed, samples, strict=True):
         assert np.array_equal(list(got.values()), [sent[k] for k in got], equal_nan=True)
@@ -206,9 +204,12 @@ def test_a_restarted_client_starts_a_new_stream(server, log_samples):
 
 def test_controller_exception_answers_transparent_and_keeps_serving(log_samples):
     class Flaky:
-        command = None
+        command, self_selected, clock = None, None, SensorClock()
 
-        def push(self, sample, t):
+        def reset(self):
+            pass
+
+        def push_after(self, sample, dt):
             raise RuntimeError("boom")
 
     server = JexoServer(Flaky())
@@ -221,10 +222,6 @@ def test_controller_exception_answers_transparent_and_keeps_serving(log_samples)
     assert [r.status_name for r in replies] == ["error"] * 3
     assert all(r.K == (0.0,) * 4 and r.D == (0.0,) * 4 for r in replies)
     assert server.metrics.snapshot()["fallbacks"] == {"error": 3}
-
-
-def test_wire_order_is_the_realtime_loops_order():
-    assert SENSOR_FIELDS == RAW_COLUMNS
 
 
 def test_sequence_numbers_are_serial_per_sender():

@@ -6,8 +6,10 @@
 - ``impedance``: K, D from uncertainty; the impedance law with the X2's safety limits.
 - ``step``: the controller ``step(params, window, command, key, *, config) -> Reference``.
 - ``controller``: ``load(run_dir) -> Controller`` with ``.step`` / ``.step_batch`` jitted.
-- ``realtime``: ``serve_step`` (333 Hz samples -> 100 Hz window -> step, with fallbacks)
-  and ``RealtimeController``, its Python loop driver.
+- ``realtime``: ``serve_step`` (333 Hz samples -> 100 Hz window -> step, with fallbacks),
+  pure and jittable.
+- ``driver``: ``RealtimeController``, its wall-clock driver (sensor clock, deadline,
+  latencies, the latest self-selected means).
 """
 
 from jexo.propagate.command import Command as Command
@@ -17,12 +19,12 @@ from jexo.propagate.command import neutral_command as neutral_command
 from jexo.propagate.command import stack_commands as stack_commands
 from jexo.propagate.controller import Controller as Controller
 from jexo.propagate.controller import load as load
+from jexo.propagate.driver import RealtimeController as RealtimeController
 from jexo.propagate.impedance import SafetyLimits as SafetyLimits
 from jexo.propagate.impedance import impedance_gains as impedance_gains
 from jexo.propagate.impedance import impedance_torque as impedance_torque
 from jexo.propagate.realtime import STATUS_NAMES as STATUS_NAMES
 from jexo.propagate.realtime import RealtimeConfig as RealtimeConfig
-from jexo.propagate.realtime import RealtimeController as RealtimeController
 from jexo.propagate.realtime import RealtimeState as RealtimeState
 from jexo.propagate.realtime import Sample as Sample
 from jexo.propagate.realtime import init_state as init_state

@@ -1,4 +1,4 @@
-"""The real-time loop as a pure function (DESIGN.md note 5), and a thin Python wrapper.
+"""The real-time loop as a pure function (DESIGN.md note 5), and its jitted serving form.
 
 The X2 streams one sensor sample every ~3 ms (333 Hz, jittery, sometimes dropped or NaN);
 the controller wants the last 300 ms at 100 Hz. :func:`serve_step` ingests ONE raw sample:
@@ -18,29 +18,27 @@ the controller wants the last 300 ms at 100 Hz. :func:`serve_step` ingests ONE r
    (``late``, measured by the wrapper) makes the loop transparent until the next good step.
 
 It never raises on data. The state is a pytree, so the same function runs under ``jit`` in
-a Python loop (:class:`RealtimeController`), a UDP server, or an MJX ``lax.scan`` rollout.
+a Python loop (:class:`jexo.propagate.driver.RealtimeController`, the wall-clock driver), a
+UDP server, or an MJX ``lax.scan`` rollout.
 Time enters as ``dt`` (seconds since the previous sample, computed by the caller in float64)
 so that float32 state never holds a large absolute time.
 """
 
 from __future__ import annotations
 
-import collections
 import math
-import time
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 
 from jexo import names
 from jexo.data.channels import compute_channels
-from jexo.propagate.command import Command, CommandArrays, apply_command, as_command_arrays
-from jexo.propagate.controller import Controller
+from jexo.names import RAW_COLUMNS
+from jexo.propagate.command import CommandArrays, apply_command
 from jexo.propagate.step import (
     DEFAULT_STEP_CONFIG,
     Reference,
@@ -50,12 +48,11 @@ from jexo.propagate.step import (
 )
 from jexo.x2_constants import HIP_LIMIT_DEG, KNEE_LIMIT_DEG, SHANK_LENGTH_M, THIGH_LENGTH_M
 
-# One raw sample: the log columns the 15 channels need, in this order (jexo convention).
-RAW_COLUMNS = (*names.JOINTS, *names.JOINT_VELOCITIES, "trunk", *names.INTERACTION_TORQUES,
-               *names.FOOT_LOADS)
-
-STATUS_NAMES = ("ok", "window_filling", "bad_sensor", "sensor_gap", "late", "bad_output")
-OK, WINDOW_FILLING, BAD_SENSOR, SENSOR_GAP, LATE, BAD_OUTPUT = range(len(STATUS_NAMES))
+# The loop's status codes are the wire's (jexo.names.STATUSES: index = code).
+STATUS_NAMES = names.STATUSES
+OK, WINDOW_FILLING, BAD_SENSOR, SENSOR_GAP, LATE, BAD_OUTPUT = (
+    names.STATUS_CODES[name] for name in ("ok", "window_filling", "bad_sensor", "sensor_gap",
+                                          "late", "bad_output"))
 
 
 def _default_bounds() -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -277,101 +274,3 @@ def make_serve_step(step_config: StepConfig = DEFAULT_STEP_CONFIG,
         return serve_step(state, sample, command, key, step_fn=step_fn, config=config)
 
     return jax.jit(serve)
-
-
-class Tick(NamedTuple):
-    """What :meth:`RealtimeController.push` returns for one sample (numpy / Python values)."""
-
-    reference: Reference  # K = D = 0 unless status == "ok"
-    status: str  # one of STATUS_NAMES
-    stepped: bool  # a controller step ran for this sample
-    latency_s: float  # wall time of this push's jitted call
-    self_selected: np.ndarray | None = None  # (12,) FEM means before the command, last step
-
-
-class RealtimeController:
-    """A Python loop driver: feed samples at ~333 Hz with :meth:`push`, get Ticks back.
-
-    Measures each call's latency; a call that ran a step and took longer than
-    ``deadline_s`` makes that tick and the following ones transparent (``late``) until the
-    next step. ``deadline_s=None``: ``step_every`` sensor periods (when the next step is due).
-    The jitted function is compiled at construction, so the first real sample is not slow.
-    """
-
-    def __init__(self, controller: Controller, config: RealtimeConfig = DEFAULT_REALTIME_CONFIG,
-                 command: Command | CommandArrays | None = None, seed: int = 0,
-                 deadline_s: float | None = None):
-        self.controller = controller
-        self.config = config
-        self.deadline_s = config.step_every / names.SENSOR_RATE_HZ if deadline_s is None \
-            else deadline_s
-        self.command = command
-        self._key = jax.random.key(seed)
-        self._serve = make_serve_step(controller.config, config)
-        # Committed to one device from the start: the jitted call's outputs are, and a state
-        # whose placement changes between calls would be compiled again.
-        self._device = jax.devices()[0]
-        self.reset()
-        # Compile now, with the argument types push uses (numpy inputs, this state's types).
-        warm = Sample(np.float32(0.0), np.zeros(len(RAW_COLUMNS), np.float32))
-        jax.block_until_ready(self._serve(controller.run_params, self.state, warm, self.command,
-                                          self._key))
-
-    def reset(self) -> None:
-        """A new stream: empty window, no previous sample time, zero reference, no stats."""
-        self.state = jax.device_put(init_state(self.config), self._device)
-        self._last_time: float | None = None
-        # Bounded: a server runs for hours; the last 100k samples (5 min at 333 Hz) suffice.
-        self.latencies: collections.deque[float] = collections.deque(maxlen=100_000)
-        self.deadline_misses = 0
-
-    @property
-    def command(self) -> CommandArrays:
-        """The therapist command applied from the next push on (set a Command or None)."""
-        return self._command_arrays
-
-    @command.setter
-    def command(self, command: Command | CommandArrays | None) -> None:
-        self._command_arrays = as_command_arrays(command)
-
-    def push(self, sample, t: float, key: Array | None = None) -> Tick:
-        """Feed one raw sample taken at time ``t`` [s].
-
-        ``sample`` is a mapping of :data:`RAW_COLUMNS` names (a missing name counts as NaN,
-        i.e. a bad sample) or an array (15,) in that order. ``key`` defaults to one fixed key
-        (common random numbers across steps).
-        """
-        if isinstance(sample, dict):
-            values = np.array([sample.get(c, np.nan) for c in RAW_COLUMNS], np.float32)
-        else:
-            values = np.asarray(sample, np.float32).reshape(len(RAW_COLUMNS))
-        dt = 0.0 if self._last_time is None else float(t) - self._last_time
-        steps_before = int(self.state.counters.steps)
-        start = time.perf_counter()
-        state, reference = self._serve(self.controller.run_params, self.state,
-                                       Sample(np.float32(dt), values), self.command,
-                                       self._key if key is None else key)
-        reference, status, steps, self_selected = jax.device_get(
-            (reference, state.status, state.counters.steps, state.self_selected))
-        latency = time.perf_counter() - start
-        stepped = int(steps) > steps_before
-        if latency > self.deadline_s:
-            self.deadline_misses += 1
-            if stepped:
-                late = jax.device_put(np.int32(LATE), self._device)
-                state = state._replace(held=late, status=late)
-                status, reference = LATE, jax.device_get(transparent(reference))
-        if np.isfinite(dt) and dt > 0 or self._last_time is None:
-            self._last_time = float(t)
-        self.state = state
-        self.latencies.append(latency)
-        return Tick(reference, STATUS_NAMES[int(status)], stepped, latency, self_selected)
-
-    def stats(self) -> dict:
-        """Latency percentiles [ms], deadline misses and the loop's counters."""
-        lat = np.asarray(self.latencies) * 1e3
-        pct = {f"p{p}_ms": float(np.percentile(lat, p)) for p in (50, 90, 99)} if lat.size else {}
-        counters = {k: int(v) for k, v in self.state.counters._asdict().items()}
-        return {**pct, "max_ms": float(lat.max()) if lat.size else None,
-                "deadline_ms": self.deadline_s * 1e3,
-                "deadline_misses": self.deadline_misses, **counters}

@@ -28,15 +28,15 @@ from dataclasses import dataclass
 
 from jexo import names
 from jexo.errors import JexoError
+from jexo.names import RAW_COLUMNS, status_name
 
 VERSION = 1
 SENSOR_MAGIC = b"JXSN"
 REFERENCE_MAGIC = b"JXRF"
 MAX_SEQ = 2**32 - 1  # uint32 sequence numbers wrap to 0
 
-# The sensor values of one sample, in wire order (the X2 log's columns without time).
-SENSOR_FIELDS = (*names.JOINTS, *names.JOINT_VELOCITIES, "trunk", *names.INTERACTION_TORQUES,
-                 *names.FOOT_LOADS)
+# The sensor values of one sample, in wire order: the real-time loop's raw columns.
+SENSOR_FIELDS = RAW_COLUMNS
 
 # Every datagram begins with magic (4 bytes) and version (uint16).
 PREAMBLE_FORMAT = "<4sH"
@@ -50,20 +50,8 @@ _REFERENCE = struct.Struct(REFERENCE_FORMAT)
 SENSOR_SIZE = _SENSOR.size
 REFERENCE_SIZE = _REFERENCE.size
 
-# Reference status on the wire: the real-time loop's status names
-# (jexo.propagate.realtime.STATUS_NAMES) plus the server's own "error". 0 means K and D come
-# from a fresh step; every other code is a safe fallback (K = D = 0, transparent).
-STATUS_CODES = {
-    "ok": 0,
-    "window_filling": 1,  # the 300 ms window is not full yet
-    "bad_sensor": 2,  # NaN or implausible sensor values, or time not moving forward
-    "sensor_gap": 3,  # a gap in the stream: the window restarts
-    "late": 4,  # the step missed its deadline
-    "error": 5,  # the controller raised; the server kept running
-    "bad_output": 6,  # the step returned NaN/inf; transparent until the next good step
-    "other": 255,  # a fallback reason this protocol version has no code for
-}
-STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
+# Reference status on the wire: jexo.names.STATUS_CODES (the loop's codes, the server's
+# "error", 255 "other"); docs/protocol.md says what each means.
 
 # Why a datagram was dropped (the server's counters use these names).
 DROP_REASONS = ("truncated", "malformed", "wrong_magic", "wrong_version", "out_of_order",
@@ -117,7 +105,7 @@ class ReferenceMessage:
 
     @property
     def status_name(self) -> str:
-        return STATUS_NAMES.get(self.status, "other")
+        return status_name(self.status)
 
 
 def pack_sensor(message: SensorMessage) -> bytes:

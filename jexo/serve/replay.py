@@ -24,7 +24,8 @@ import numpy as np
 
 from jexo import names
 from jexo.errors import ConfigError
-from jexo.serve.protocol import SENSOR_FIELDS, STATUS_CODES, STATUS_NAMES
+from jexo.names import STATUS_CODES, status_name
+from jexo.serve.protocol import SENSOR_FIELDS
 from jexo.serve.record import (
     CHANGES_FILE,
     COMMAND_COLUMNS,
@@ -132,7 +133,8 @@ def format_sessions(sessions: list[dict]) -> str:
 def build_controller(info: dict, model: str | None = None):
     """A real-time controller as the session's server built it (never late: no deadline)."""
     from jexo.propagate.controller import load
-    from jexo.propagate.realtime import RealtimeConfig, RealtimeController
+    from jexo.propagate.driver import RealtimeController
+    from jexo.propagate.realtime import RealtimeConfig
 
     run_dir = model or info.get("model")
     if not run_dir:
@@ -215,7 +217,7 @@ def replay_session(directory: str | Path, model: str | None = None, progress: bo
             "late_rows": int(late_rows), "late_rows_with_gains": int(late_nonzero_gains),
             "skipped_controller_errors": int(skipped_errors),
             "model_changed_since_recording": bool(model_changed),
-            "statuses": {STATUS_NAMES.get(int(code), "other"): int(count) for code, count in
+            "statuses": {status_name(int(code)): int(count) for code, count in
                          zip(*np.unique(stream[:, _COL["status"]], return_counts=True),
                              strict=True)} if len(stream) else {},
             "reproduced": bool(reproduced)}

@@ -20,13 +20,14 @@ import numpy as np
 import uvicorn
 
 from jexo.errors import ConfigError
-from jexo.names import SENSOR_RATE_HZ
+from jexo.names import RAW_COLUMNS, SENSOR_RATE_HZ
 from jexo.propagate.controller import load
-from jexo.propagate.realtime import RAW_COLUMNS, RealtimeConfig, RealtimeController
+from jexo.propagate.driver import RealtimeController
+from jexo.propagate.realtime import RealtimeConfig
 from jexo.serve.metrics import SENSOR_PERIOD_S, Metrics
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Session
-from jexo.serve.udp import RealtimeLike, UdpServer, is_loopback
+from jexo.serve.udp import UdpServer, is_loopback
 from jexo.serve.web import create_app
 
 logger = logging.getLogger("jexo.serve")
@@ -89,7 +90,7 @@ class JexoServer:
     UDP loop's thread at this SCHED_FIFO priority (Linux, needs CAP_SYS_NICE).
     """
 
-    def __init__(self, controller: RealtimeLike, host: str = "127.0.0.1", port: int = 0,
+    def __init__(self, realtime: RealtimeController, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None,
                  reset: Callable[[], None] | None = None, token: str | None = None,
                  peer: str | None = None, ramp: CommandRamp | None = None, recorder=None,
@@ -100,11 +101,9 @@ class JexoServer:
         self.session = session or Session()
         self.recorder = None
         # Count deadline misses against the loop's own deadline, where it has one.
-        self.metrics = Metrics(deadline_s=getattr(controller, "deadline_s", SENSOR_PERIOD_S))
-        if reset is None and isinstance(controller, RealtimeController):
-            reset = controller.reset
+        self.metrics = Metrics(deadline_s=getattr(realtime, "deadline_s", SENSOR_PERIOD_S))
         self.ramp = ramp or CommandRamp()
-        self.udp = UdpServer(controller, self.session, self.metrics, host, port, reset=reset,
+        self.udp = UdpServer(realtime, self.session, self.metrics, host, port, reset=reset,
                              peer=peer, ramp=self.ramp, realtime_priority=realtime_priority)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

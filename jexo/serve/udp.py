@@ -22,26 +22,21 @@ from __future__ import annotations
 
 import ipaddress
 import logging
-import math
 import os
 import socket
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import Protocol
 
 import numpy as np
 
 from jexo import names
 from jexo.errors import ConfigError
+from jexo.names import STATUS_CODES
+from jexo.propagate.driver import RealtimeController
 from jexo.serve.metrics import Metrics
-from jexo.serve.protocol import (
-    STATUS_CODES,
-    ProtocolError,
-    pack_reference_values,
-    unpack_sensor,
-)
+from jexo.serve.protocol import ProtocolError, pack_reference_values, unpack_sensor
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Published, Session
 
@@ -51,18 +46,6 @@ MAX_DATAGRAM = 65535  # read whole datagrams so an oversized one is seen as such
 MAX_SENDERS = 64  # sequence state kept for this many recent senders
 N_OUTPUTS = 4 * len(names.JOINTS) + 2 * len(names.FEATURES)  # 40 numbers per reference
 _ZEROS = [0.0] * N_OUTPUTS
-
-
-class RealtimeLike(Protocol):
-    """What the loop uses of :class:`jexo.propagate.realtime.RealtimeController`."""
-
-    command: object  # the therapist command (CommandArrays) the next push uses
-
-    def push(self, sample, t: float):
-        """Ingest one raw sample (15 values, SENSOR_FIELDS order) taken at time ``t`` [s];
-        return a Tick (``reference``, ``status`` name, ``stepped``, ``latency_s``,
-        optionally ``self_selected``)."""
-        ...
 
 
 def is_loopback(host: str) -> bool:
@@ -130,7 +113,7 @@ class UdpServer:
     sample (see :data:`jexo.serve.record.STREAM_COLUMNS`); it must not block.
     """
 
-    def __init__(self, controller: RealtimeLike, session: Session, metrics: Metrics,
+    def __init__(self, realtime: RealtimeController, session: Session, metrics: Metrics,
                  host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
                  reset: Callable[[], None] | None = None, peer: str | None = None,
                  ramp: CommandRamp | None = None, recorder=None,
@@ -138,7 +121,7 @@ class UdpServer:
         if peer is None and not is_loopback(host):
             raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
                               f"of the exoskeleton's computer (--peer HOST[:PORT])")
-        self.controller, self.session, self.metrics = controller, session, metrics
+        self.realtime, self.session, self.metrics = realtime, session, metrics
         self.reset = reset  # called when a stream starts (seq 0)
         self.peer = PeerFilter(peer)
         self.ramp = ramp or CommandRamp()
@@ -153,8 +136,6 @@ class UdpServer:
         self.address = self.socket.getsockname()
         self._sequences = SequenceTracker()
         self._steps = 0
-        self._last_time = math.nan  # sensor time of the previous accepted sample
-        self._self_selected = None  # FEM means of the latest step (ramp goal on release)
         self.last_push_s = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -182,25 +163,17 @@ class UdpServer:
         push_s = 0.0
         try:
             if restart:
-                if self.reset is not None:
-                    self.reset()
-                self._last_time, self._self_selected = math.nan, None
-            t = message.sample_time_s
-            dt = t - self._last_time
-            if not dt > 0:  # the first sample, NaN, or time not moving forward
-                dt = 0.0
-            if math.isfinite(t) and (dt > 0 or math.isnan(self._last_time)):
-                self._last_time = t
-            self.controller.command = self.ramp.tick(self.session.target, self._self_selected,
-                                                     dt)
+                (self.reset or self.realtime.reset)()
+            # The driver owns the sensor clock: one dt for the ramp and the loop.
+            dt = self.realtime.clock.advance(message.sample_time_s)
+            self.realtime.command = self.ramp.tick(self.session.target,
+                                                   self.realtime.self_selected,
+                                                   dt if dt > 0 else 0.0)
             pushed = time.perf_counter()
-            tick = self.controller.push(np.asarray(message.values), t)
+            tick = self.realtime.push_after(np.asarray(message.values), dt)
             push_s = time.perf_counter() - pushed
             stepped, status = bool(tick.stepped), tick.status
             self._steps += stepped
-            selected = getattr(tick, "self_selected", None)
-            if selected is not None and stepped:
-                self._self_selected = selected
             ref = tick.reference  # wire order: theta_d, dtheta_d, K, D, mu_f, sigma_f
             values = (ref.theta_d.tolist() + ref.dtheta_d.tolist() + ref.K.tolist()
                       + ref.D.tolist() + ref.mu_f.tolist() + ref.sigma_f.tolist())
