@@ -18,7 +18,8 @@ Rows, all in this one run on this machine:
 - ``jexo-conv``: the default design (``preset("default").fem``).
 
 Each jexo row times the full jitted ``update`` of ``jexo.train.ensemble_trainer`` (forward,
-backward, Adam, early-stopping masks) on a fixed batch. Median and p99 of the step time,
+backward, Adam, early-stopping masks) on a fixed batch. Median and max of the step time (a
+p99 only from P99_MIN_STEPS timed steps on: a handful of steps has no 99th percentile),
 machine, versions and 1-minute load average before and after go into the table / JSON.
 """
 
@@ -34,6 +35,7 @@ from functools import partial
 import numpy as np
 
 CORES = len(os.sched_getaffinity(0))
+P99_MIN_STEPS = 100  # fewer timed steps than this: no p99 (it would be the max in disguise)
 
 
 def _time(fn, steps: int, warmup: int = 1) -> tuple[list[float], float]:
@@ -119,7 +121,9 @@ def _row(impl, design, h, nets, batch, step_times, compile_s, windows_per_step) 
     t = np.asarray(step_times)
     median = float(np.median(t))
     return {"impl": impl, "design": design, "h": h, "nets": nets, "batch": batch,
-            "median_step_ms": median * 1e3, "p99_step_ms": float(np.percentile(t, 99)) * 1e3,
+            "median_step_ms": median * 1e3, "max_step_ms": float(t.max()) * 1e3,
+            "p99_step_ms": float(np.percentile(t, 99)) * 1e3 if len(t) >= P99_MIN_STEPS
+            else None,
             "steps": len(t), "compile_s": round(compile_s, 2),
             "windows_per_s": windows_per_step / median,
             "windows_per_s_per_core": windows_per_step / median / CORES}
@@ -155,8 +159,9 @@ def main(argv=None) -> int:
                 continue
             rows.append(row)
             print(f"{row['impl']:>13} {row['design']:>6} h={row['h']!s:>4} nets={row['nets']:>2} "
-                  f"B={row['batch']}: step median {row['median_step_ms']:9.1f} ms, p99 "
-                  f"{row['p99_step_ms']:9.1f} ms -> {row['windows_per_s']:8.1f} windows/s "
+                  f"B={row['batch']}: step median {row['median_step_ms']:9.1f} ms, max "
+                  f"{row['max_step_ms']:9.1f} ms ({row['steps']} steps) -> "
+                  f"{row['windows_per_s']:8.1f} windows/s "
                   f"({row['windows_per_s_per_core']:.1f} per core)  load "
                   f"{report.load_average()}", flush=True)
     keras = {r["h"]: r for r in rows if r["impl"] == "keras"}

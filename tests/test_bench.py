@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from jexo.bench import report
@@ -15,27 +16,52 @@ ROW_KEYS = {"impl", "what", "mode", "h", "n", "batch", "median_ms", "p50_ms", "p
 
 
 def test_summarize_against_numpy_percentiles():
-    rounds = [[0.001, 0.003, 0.002], [0.010, 0.004]]
+    rng = np.random.default_rng(0)
+    # Two rounds of skewed call times (a few long stalls, as on a shared machine).
+    rounds = [rng.lognormal(-7, 0.5, 300).tolist(), rng.lognormal(-6.5, 0.8, 200).tolist()]
+    ms = np.concatenate([np.asarray(r) * 1e3 for r in rounds])
     s = report.summarize(rounds)
-    assert s["median_ms"] == pytest.approx(3.0)
-    assert s["max_ms"] == pytest.approx(10.0) and s["min_ms"] == pytest.approx(1.0)
-    assert s["best_median_ms"] == pytest.approx(2.0)  # round 1: 2 ms, round 2: 7 ms
-    assert s["samples"] == 5
+    for key, q in (("p50_ms", 50), ("p90_ms", 90), ("p99_ms", 99)):
+        assert s[key] == pytest.approx(float(np.percentile(ms, q)), rel=1e-12)
+    assert s["median_ms"] == pytest.approx(float(np.median(ms)), rel=1e-12)
+    assert s["mean_ms"] == pytest.approx(float(ms.mean()), rel=1e-12)
+    assert s["max_ms"] == ms.max() and s["min_ms"] == ms.min()
+    assert s["best_median_ms"] == pytest.approx(np.median(np.asarray(rounds[0]) * 1e3))
+    assert s["samples"] == 500
+    assert s["p90_ms"] < s["p99_ms"] < s["max_ms"]  # the tail is not the max in disguise
 
 
-def test_ratios_pair_each_jexo_row_with_its_baseline_twin():
+def _step(impl, arch, n, median, p99=None, best=None, what="step", batch=1, h=32):
+    return {"impl": impl, "arch": arch, "what": what, "h": h if arch == "paper" else None,
+            "n": n, "mode": "mc", "batch": batch, "median_ms": median,
+            "p99_ms": p99 or 2 * median, "best_median_ms": best or median,
+            "steps_per_s": batch / (median * 1e-3)}
+
+
+def test_ratios_pair_each_jexo_row_with_its_baseline_twin_of_the_same_arch():
     doc = {"results": [
-        {"impl": "kernel", "what": "step", "h": 32, "n": 256, "mode": "mc", "batch": 1,
-         "median_ms": 2.0, "p99_ms": 4.0, "best_median_ms": 1.5},
-        {"impl": "kernel", "what": "step", "h": 32, "n": 32, "mode": "mc", "batch": 1,
-         "median_ms": 1.0, "p99_ms": 2.0, "best_median_ms": 1.0},
-        {"impl": "tflite", "what": "step", "h": 32, "n": 256, "mode": "mc", "batch": 1,
-         "median_ms": 20.0, "p99_ms": 30.0, "best_median_ms": 18.0},
+        _step("kernel", "paper", 256, 2.0, 4.0, 1.5),
+        _step("kernel", "paper", 32, 1.0),
+        _step("kernel", "default", 256, 0.5),  # another architecture: no ratio
+        _step("tflite", "paper", 256, 20.0, 30.0, 18.0),
     ], "ratios": []}
     report.add_ratios(doc, ["tflite"])
     assert doc["ratios"] == [{"impl": "kernel", "arch": "paper", "baseline": "tflite", "h": 32,
-                              "n": 256, "mode": "mc", "median_ratio": 10.0, "p99_ratio": 7.5,
-                              "best_median_ratio": 12.0}]
+                              "n": 256, "mode": "mc", "batch": 1, "median_ratio": 10.0,
+                              "p99_ratio": 7.5, "best_median_ratio": 12.0}]
+
+
+def test_throughput_ratios_are_steps_per_second_against_the_sequential_replica():
+    doc = {"results": [
+        _step("kernel", "paper", 256, 8.0, what="batch", batch=16),  # 2000 steps/s
+        _step("kernel", "default", 256, 1.0, what="batch", batch=16),
+        _step("tflite", "paper", 256, 10.0, what="batch"),  # 100 steps/s
+    ], "ratios": []}
+    report.add_ratios(doc, ["tflite"])
+    assert len(doc["ratios"]) == 1
+    ratio = doc["ratios"][0]
+    assert (ratio["arch"], ratio["batch"]) == ("paper", 16)
+    assert ratio["steps_per_s_ratio"] == pytest.approx(20.0)
 
 
 def test_bench_latency_cli_writes_valid_json(tmp_path, capsys):
@@ -70,6 +96,17 @@ def test_bench_throughput_rows(tmp_path):
         assert row["steps_per_s"] == pytest.approx(row["batch"] / (row["median_ms"] * 1e-3))
     report.write_json(doc, tmp_path / "t.json")
     assert json.loads((tmp_path / "t.json").read_text())["results"][1]["batch"] == 3
+
+
+def test_bench_throughput_cli_honours_arch(tmp_path):
+    path = tmp_path / "t.json"
+    impl = "kernel" if cpu_kernels.kernels_available() else "xla"
+    assert main(["bench", "throughput", "--impl", impl, "--arch", "default", "--batches", "2",
+                 "--n", "3", "--baselines", "none", "--repeats", "2", "--rounds", "1",
+                 "--json", str(path)]) == 0
+    doc = json.loads(path.read_text())
+    assert [(r["arch"], r["batch"], r["h"]) for r in doc["results"]] == [("default", 2, None)]
+    assert doc["config"]["archs"] == ["default"] and doc["ratios"] == []
 
 
 def test_unknown_impl_is_a_user_error(capsys):

@@ -2,7 +2,8 @@
 
     run_latency(impls, hs, ns, timing=Timing(), modes=("mc", "sigma"), stages=True,
                 baselines=(), archs=("paper",)) -> document   (jexo.bench.latency)
-    run_throughput(impls, batches, h=32, n=256, timing=Timing()) -> document
+    run_throughput(impls, batches, h=32, n=256, timing=Timing(), archs=("paper",),
+                   baselines=()) -> document
     format_table(document) -> str;  write_json(document, path)   (jexo.bench.report)
 
 Inputs (random controllers of the "paper" / "default" architectures) come from

@@ -26,8 +26,10 @@ A results document (what ``--json FILE`` writes) is one JSON object:
                    compile_s   first call (trace + compile), where measured
                    gflops      GFLOP/s at the median, where the FLOPs are known
                    steps_per_s batch / median (throughput rows)
-    ratios[]     {impl, arch, baseline, h, n, mode, median_ratio, p99_ratio, best_median_ratio}:
-                 baseline time / jexo time, same run, same machine (> 1: jexo is faster).
+    ratios[]     {impl, arch, baseline, h, n, mode, batch, median_ratio, p99_ratio,
+                 best_median_ratio}: baseline time / jexo time (latency), or
+                 {..., steps_per_s_ratio}: jexo steps/s / baseline steps/s (throughput);
+                 same run, same machine, same architecture (> 1: jexo is faster).
 """
 
 from __future__ import annotations
@@ -134,27 +136,37 @@ def new_document(kind: str, config: dict) -> dict:
 
 
 def add_ratios(doc: dict, baselines: Sequence[str]) -> None:
-    """Append baseline/jexo ratio rows for every jexo step row that has a baseline twin.
+    """Append baseline/jexo ratio rows for every jexo row that has a baseline twin.
 
-    Twins share n, mode and batch, and h where the jexo row is of the paper's architecture
-    (the replicas are the paper's deployment; other architectures are compared with it too).
+    Twins are of the SAME architecture (the replicas are the paper's deployment of the paper
+    architecture, so only ``arch="paper"`` rows get a ratio) and share n, mode and h.
+    Latency rows (``what="step"``, batch 1): ratios of times. Throughput rows
+    (``what="batch"``): ratios of steps per second, every jexo batch size against the
+    replica, which steps one window at a time.
     """
-    rows = [r for r in doc["results"] if r["what"] == "step"]
+    rows = [r for r in doc["results"] if r["what"] in ("step", "batch")]
     for base in rows:
         if base["impl"] not in baselines:
             continue
         for row in rows:
-            arch = row.get("arch", "paper")
-            keys = ("n", "mode", "batch") + (("h",) if arch == "paper" else ())
-            if not all(row[k] == base[k] for k in keys) or row["impl"] in baselines:
+            same = ("arch", "n", "mode", "h", "what") + (("batch",) if row["what"] == "step"
+                                                         else ())
+            if row["impl"] in baselines or not all(
+                    row.get(k, "paper" if k == "arch" else None)
+                    == base.get(k, "paper" if k == "arch" else None) for k in same):
                 continue
-            doc["ratios"].append({
-                "impl": row["impl"], "arch": arch, "baseline": base["impl"], "h": row["h"],
-                "n": row["n"], "mode": row["mode"],
-                "median_ratio": base["median_ms"] / row["median_ms"],
-                "p99_ratio": base["p99_ms"] / row["p99_ms"],
-                "best_median_ratio": base["best_median_ms"] / row["best_median_ms"],
-            })
+            ratio = {"impl": row["impl"], "arch": row.get("arch", "paper"),
+                     "baseline": base["impl"], "h": row["h"], "n": row["n"],
+                     "mode": row["mode"], "batch": row["batch"]}
+            if row["what"] == "batch":
+                ratio["steps_per_s_ratio"] = row["steps_per_s"] / base["steps_per_s"]
+            else:
+                ratio.update({
+                    "median_ratio": base["median_ms"] / row["median_ms"],
+                    "p99_ratio": base["p99_ms"] / row["p99_ms"],
+                    "best_median_ratio": base["best_median_ms"] / row["best_median_ms"],
+                })
+            doc["ratios"].append(ratio)
 
 
 def format_table(doc: dict) -> str:
@@ -174,9 +186,9 @@ def format_table(doc: dict) -> str:
     lines = [_row(cols, {c: c for c in cols})]
     lines += [_row(cols, r) for r in doc["results"]]
     if doc["ratios"]:
-        lines += ["", "speed-up (baseline time / jexo time, same run):"]
-        rcols = ("impl", "arch", "baseline", "mode", "h", "n", "median_ratio", "p99_ratio",
-                 "best_median_ratio")
+        lines += ["", "speed-up over the replica (same run, same architecture):"]
+        rcols = ("impl", "arch", "baseline", "mode", "h", "n", "batch", "median_ratio",
+                 "p99_ratio", "best_median_ratio", "steps_per_s_ratio")
         lines += [_row(rcols, {c: c for c in rcols})]
         lines += [_row(rcols, r) for r in doc["ratios"]]
     return "\n".join(head + lines)

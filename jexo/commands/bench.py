@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
         batches = args.batches or ([1, 16] if args.quick else
                                    [1, 16, 64, 256] if on_cpu else [1, 64, 1024, 4096])
         doc = run_throughput(impls, batches, h=(args.h or [32])[0], n=(args.n or [256])[0],
-                             timing=timing, unroll=args.unroll, progress=progress)
+                             timing=timing, unroll=args.unroll, archs=_archs(args.arch),
+                             baselines=_baselines(args.baselines), progress=progress)
     if args.json:
         write_json(doc, args.json)
     print(format_table(doc))
