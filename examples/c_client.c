@@ -4,9 +4,11 @@
  * order (hip_l hip_r knee_l knee_r, dhip_l dhip_r dknee_l dknee_r, trunk,
  * tau_hip_l tau_hip_r tau_knee_l tau_knee_r, fsr_l fsr_r; SI units, flexion positive;
  * "nan" allowed). Sends each as one datagram, waits for the reference that answers it and
- * prints it on one line. Plain POSIX sockets; byte order handled explicitly.
+ * prints it on one line. Plain POSIX sockets; byte order handled explicitly. RATE_HZ
+ * (optional) paces the samples at that rate on the monotonic clock, as an exoskeleton's
+ * loop sends them (default: each sample as soon as the previous one is answered).
  *
- *   cc -O2 -o c_client examples/c_client.c && ./c_client 127.0.0.1 9333 < samples.txt
+ *   cc -O2 -o c_client examples/c_client.c && ./c_client 127.0.0.1 9333 333 < samples.txt
  */
 #include <arpa/inet.h>
 #include <stdint.h>
@@ -83,10 +85,11 @@ static int print_reference(const uint8_t *b, ssize_t n, uint32_t seq) {
 }
 
 int main(int argc, char **argv) {
-  if (argc != 3) {
-    fprintf(stderr, "usage: %s HOST PORT < samples.txt\n", argv[0]);
+  if (argc != 3 && argc != 4) {
+    fprintf(stderr, "usage: %s HOST PORT [RATE_HZ] < samples.txt\n", argv[0]);
     return 2;
   }
+  double rate_hz = argc == 4 ? atof(argv[3]) : 0.0;
   int fd = socket(AF_INET, SOCK_DGRAM, 0);
   struct sockaddr_in server = {0};
   server.sin_family = AF_INET;
@@ -102,7 +105,13 @@ int main(int argc, char **argv) {
   double time_s, v[N_SENSOR];
   uint32_t seq = 0;
   int lost = 0;
+  uint64_t start_ns = now_ns();
   while (scanf("%lf", &time_s) == 1) {
+    if (rate_hz > 0) { /* absolute pacing: sample seq is due at start + seq / rate */
+      uint64_t due = start_ns + (uint64_t)(seq * 1e9 / rate_hz);
+      struct timespec t = {(time_t)(due / 1000000000u), (long)(due % 1000000000u)};
+      clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &t, NULL);
+    }
     for (int i = 0; i < N_SENSOR; i++)
       if (scanf("%lf", &v[i]) != 1) {
         fprintf(stderr, "c_client: line %u needs %d values after time\n", seq + 1, N_SENSOR);

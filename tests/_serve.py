@@ -22,6 +22,7 @@ from jexo.models import (
 )
 from jexo.models.normalization import identity_channel_normalizer, identity_range_scaler
 from jexo.names import FEATURES, OUTPUTS
+from jexo.serve.client import Client
 from jexo.serve.protocol import SENSOR_FIELDS
 from jexo.x2_constants import D_S, K_S
 
@@ -76,3 +77,19 @@ def log_samples(csv_path: Path, repeat: int = 1):
         for i in range(len(time)):
             yield {"time": float(time[i] + r * period),
                    **{name: float(columns[name][i]) for name in SENSOR_FIELDS}}
+
+
+class SteppedClient(Client):
+    """A client of an in-process server whose every exchange waits, after its reply, until
+    the server's step thread has processed the sample: the replies are then deterministic
+    (each carries the reference after the sample before it), as at 333 Hz with a step that
+    keeps up."""
+
+    def __init__(self, server, timeout_s: float = 5.0):
+        super().__init__(server.udp_address, timeout_s)
+        self.stepper = server.udp.stepper
+
+    def exchange(self, sample: dict):
+        reply = super().exchange(sample)
+        assert self.stepper.wait_idle(), "the step thread did not catch up within 10 s"
+        return reply

@@ -12,12 +12,11 @@ from dataclasses import replace
 
 import pytest
 import websockets.exceptions
-from _serve import generated_log, log_samples, small_artefact
+from _serve import SteppedClient, generated_log, log_samples, small_artefact
 from websockets.sync.client import connect
 
 from jexo.errors import ConfigError
 from jexo.serve.auth import resolve_token, token_matches
-from jexo.serve.client import Client
 from jexo.serve.protocol import SensorMessage, pack_sensor
 from jexo.serve.server import JexoServer, load_realtime
 
@@ -37,7 +36,7 @@ def log_path(tmp_path_factory):
 @pytest.fixture
 def server(realtime):
     realtime.reset()
-    server = JexoServer(realtime, token=TOKEN, reset=realtime.reset)
+    server = JexoServer(realtime, token=TOKEN)
     server.start()
     yield server
     server.stop()
@@ -187,7 +186,7 @@ def test_token_sources_and_constant_time_comparison(tmp_path):
 def replies(server, samples, disturb=None):
     """The real client's replies to ``samples``; ``disturb(i)`` runs before sample i."""
     out = []
-    with Client(server.udp_address, timeout_s=5) as client:
+    with SteppedClient(server) as client:
         for i, sample in enumerate(samples):
             if disturb is not None:
                 disturb(i, sample)
@@ -201,7 +200,7 @@ def replies(server, samples, disturb=None):
 def test_garbage_and_spoofed_datagrams_change_nothing(realtime, log_path):
     samples = list(log_samples(log_path))[:260]  # fills the window, then ~40 steps
     realtime.reset()
-    server = JexoServer(realtime, token=TOKEN, reset=realtime.reset, peer="127.0.0.1")
+    server = JexoServer(realtime, token=TOKEN, peer="127.0.0.1")
     server.start()
     spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoofer.bind(("127.0.0.2", 0))  # another address: what a spoofed source looks like

@@ -12,11 +12,10 @@ import time
 
 import numpy as np
 import pytest
-from _serve import generated_log, log_samples, small_artefact
+from _serve import SteppedClient, generated_log, log_samples, small_artefact
 from websockets.sync.client import connect
 
 from jexo.names import FEATURES
-from jexo.serve.client import Client
 from jexo.serve.ramp import MAX_TICK_S, RAMP_RATES, CommandRamp, Target, mask_from_bits
 from jexo.serve.server import JexoServer, load_realtime
 from jexo.serve.session import Session
@@ -110,7 +109,7 @@ FAST = {kind: 0.5 for kind in RAMP_RATES}  # 50 cm/s: the test's ramps take ~1 s
 
 def serve(realtime, **kwargs):
     realtime.reset()
-    server = JexoServer(realtime, token=TOKEN, reset=realtime.reset,
+    server = JexoServer(realtime, token=TOKEN,
                         ramp=CommandRamp(FAST, 20.0), **kwargs)
     server.start()
     return server
@@ -129,26 +128,28 @@ def post(server, path, body):
 def test_a_slider_jump_arrives_as_a_ramp_within_the_bound(realtime, log_path):
     server = serve(realtime)
     try:
-        with Client(server.udp_address, timeout_s=5) as client:
+        with SteppedClient(server) as client:
             samples = log_samples(log_path, repeat=3)
             for _ in range(200):
                 sample = next(samples)
                 before = client.exchange(sample)
             assert before.status_name == "ok"
             post(server, "api/override", {"feature": "step_length_l", "value": 0.34})
-            trace = [(sample["time"], before.mu_f[LENGTH_L])]
+            # Each reply carries the step of the sample before it: trace by that one's time.
+            computed_at, sample = sample["time"], next(samples)
+            trace = [(computed_at, client.exchange(sample).mu_f[LENGTH_L])]
             for _ in range(800):
-                sample = next(samples)
+                computed_at, sample = sample["time"], next(samples)
                 reply = client.exchange(sample)
                 assert reply.status_name == "ok"
-                trace.append((sample["time"], reply.mu_f[LENGTH_L]))
+                trace.append((computed_at, reply.mu_f[LENGTH_L]))
             post(server, "api/reset", {})
             back = []
             for _ in range(800):
-                sample = next(samples)
+                computed_at, sample = sample["time"], next(samples)
                 reply = client.exchange(sample)
                 masked = bool(server.session.live_state()["applied"]["overrides"])
-                back.append((sample["time"], reply.mu_f[LENGTH_L], masked))
+                back.append((computed_at, reply.mu_f[LENGTH_L], masked))
             live_after = server.session.live_state()
     finally:
         server.stop()
@@ -176,7 +177,7 @@ def test_dead_man_release_ramps_back_when_the_page_goes(realtime, log_path):
     cookie = {"Cookie": f"jexo_token_{server.ui_address[1]}={TOKEN}"}
     url = f"ws://{server.ui_address[0]}:{server.ui_address[1]}/ws"
     try:
-        with Client(server.udp_address, timeout_s=5) as client:
+        with SteppedClient(server) as client:
             samples = log_samples(log_path, repeat=3)
             for _ in range(200):
                 client.exchange(next(samples))

@@ -131,11 +131,26 @@ def test_sigkill_mid_session_leaves_a_readable_recording_missing_at_most_a_secon
     report = replay_session(where["dir"], progress=False)
     assert report["reproduced"], report
     assert report["compared"] == len(stream) and report["status_mismatches"] == 0
-    outputs = stream[:, STREAM_COLUMNS.index("theta_d_hip_l"):STREAM_COLUMNS.index(
-        "sigma_step_velocity_r") + 1]
-    received = np.array([(*r.theta_d, *r.dtheta_d, *r.K, *r.D, *r.mu_f, *r.sigma_f)
-                         for r in replies[:len(stream)]])
-    np.testing.assert_allclose(outputs, received, rtol=1e-6, atol=1e-7)  # what was sent
+    # Each reply carried, held, the reference of the step it names (computed, recorded and
+    # replayed before that sample: the reply never waited for this sample's own step).
+    column = STREAM_COLUMNS.index
+    outputs = stream[:, column("theta_d_hip_l"):column("sigma_step_velocity_r") + 1]
+    stepped = stream[:, column("stepped")] == 1
+    computed = dict(zip(stream[stepped, column("step_index")].astype(int), outputs[stepped],
+                        strict=True))
+    for n, reply in enumerate(replies[:len(stream)]):
+        assert stream[n, column("reply_step_index")] == reply.step_index
+        assert stream[n, column("reply_status")] == reply.status
+        received = np.array((*reply.theta_d, *reply.dtheta_d, *reply.K, *reply.D,
+                             *reply.mu_f, *reply.sigma_f))
+        if reply.step_index == 0:
+            assert not np.any(received[8:16]), n  # no step yet: transparent
+            continue
+        want = computed[reply.step_index].copy()
+        assert np.flatnonzero(stepped)[reply.step_index - 1] < n  # computed before sample n
+        if reply.status_name != "ok":
+            want[8:16] = 0.0
+        np.testing.assert_allclose(received, want, rtol=1e-6, atol=1e-7, err_msg=str(n))
 
 
 def test_replay_notices_a_reference_that_was_not_what_the_controller_gives(
@@ -177,7 +192,7 @@ def test_replay_notices_a_reference_that_was_not_what_the_controller_gives(
 
 def row(seq, t, values, restart=False):
     return (time.time(), seq, int(restart), t, *values, 0, *([0.0] * 13), 0, 1, seq,
-            *([0.0] * 40), 1e-3)
+            *([0.0] * 40), 1e-3, 0, seq, 0)
 
 
 def test_recorder_segments_where_the_log_format_needs_them(tmp_path, monkeypatch):

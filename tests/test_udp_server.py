@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _serve import generated_log, small_artefact
+from _serve import SteppedClient, generated_log, small_artefact
 from _serve import log_samples as read_samples
 
 from jexo.cli import main
 from jexo.names import FEATURES, STATUS_CODES
-from jexo.propagate.driver import SensorClock
 from jexo.serve.client import Client
 from jexo.serve.protocol import (
     SENSOR_FIELDS,
@@ -58,10 +57,9 @@ class RecordingController:
     def __setattr__(self, name, value):
         setattr(self.realtime, name, value)
 
-    def push_after(self, sample, dt):
-        t = self.realtime.clock.last_time
-        self.samples.append({"time": t, **dict(zip(SENSOR_FIELDS, sample, strict=True))})
-        return self.realtime.push_after(sample, dt)
+    def push_after(self, sample, dt, **options):
+        self.samples.append({"dt": dt, **dict(zip(SENSOR_FIELDS, sample, strict=True))})
+        return self.realtime.push_after(sample, dt, **options)
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +84,7 @@ def server(realtime):
     realtime.reset()  # a fresh stream for every test
     controller = RecordingController(realtime)
     server = JexoServer(controller, session=RecordingSession(),
-                        reset=realtime.reset)
+                        )
     server.start()
     yield server
     server.stop()
@@ -113,15 +111,19 @@ def test_c_client_round_trip(server, tmp_path, log_samples):
     samples[350]["knee_l"] = math.nan  # one broken sensor reading
     lines = "".join(" ".join(repr(s[k]) for k in ("time", *SENSOR_FIELDS)) + "\n"
                     for s in samples)
-    done = subprocess.run([binary, *map(str, server.udp_address)], input=lines, text=True,
+    done = subprocess.run([binary, *map(str, server.udp_address), "333"], input=lines, text=True,
                           capture_output=True, timeout=60)
     assert done.returncode == 0, done.stderr
 
-    # The server decoded exactly what C packed (same values, same order).
+    # The server decoded exactly what C packed (same values, same order, the same times).
+    assert server.udp.stepper.wait_idle()
     pushed = server.udp.realtime.samples
     assert len(pushed) == len(samples)
     for got, sent in zip(pushed, samples, strict=True):
-        assert np.array_equal(list(got.values()), [sent[k] for k in got], equal_nan=True)
+        assert np.array_equal([got[k] for k in SENSOR_FIELDS], [sent[k] for k in SENSOR_FIELDS],
+                              equal_nan=True)
+    assert [got["dt"] for got in pushed] == [0.0] + [b["time"] - a["time"] for a, b in
+                                                     zip(samples, samples[1:], strict=False)]
 
     # C decoded exactly what the server sent (%.17g round-trips a double).
     replies = [_parse_c_line(line) for line in done.stdout.splitlines()]
@@ -159,7 +161,7 @@ def test_invalid_datagrams_are_counted_dropped_and_survived(server, log_samples)
         "wrong_magic": [b"GET / HTTP/1.1\r\n\r\n" + bytes(130), b"JXRF" + valid[4:]],
         "wrong_version": [valid[:4] + (2).to_bytes(2, "little") + valid[6:]],
     }
-    with Client(server.udp_address, timeout_s=5) as client:
+    with SteppedClient(server) as client:
         client.seq = 10
         assert client.exchange(first).seq_answered == 10
         for datagrams in bad.values():
@@ -182,7 +184,7 @@ def test_invalid_datagrams_are_counted_dropped_and_survived(server, log_samples)
 
 
 def test_nan_sample_gives_the_safe_fallback(server, log_samples):
-    with Client(server.udp_address, timeout_s=5) as client:
+    with SteppedClient(server) as client:
         samples = list(log_samples())[:201]
         statuses = [client.exchange(s).status_name for s in samples[:200]]
         assert statuses[-1] == "ok"  # 0.6 s of samples fill the window
@@ -196,32 +198,30 @@ def test_nan_sample_gives_the_safe_fallback(server, log_samples):
 def test_a_restarted_client_starts_a_new_stream(server, log_samples):
     samples = list(log_samples())[:200]
     for _ in range(2):  # the second client restarts seq and clock at 0
-        with Client(server.udp_address, timeout_s=5) as client:
+        with SteppedClient(server) as client:
             statuses = [client.exchange(s).status_name for s in samples]
         assert statuses[0] == "window_filling" and statuses[-1] == "ok"
         assert "bad_sensor" not in statuses
 
 
-def test_controller_exception_answers_transparent_and_keeps_serving(log_samples):
-    class Flaky:
-        command, self_selected, clock = None, None, SensorClock()
-
-        def reset(self):
-            pass
-
-        def push_after(self, sample, dt):
+def test_controller_exception_answers_transparent_and_keeps_serving(realtime, log_samples):
+    class Flaky(RecordingController):
+        def push_after(self, sample, dt, **options):
             raise RuntimeError("boom")
 
-    server = JexoServer(Flaky())
+    realtime.reset()
+    server = JexoServer(Flaky(realtime))
     server.start()
     try:
-        with Client(server.udp_address, timeout_s=5) as client:
-            replies = [client.exchange(s) for s in list(log_samples())[:3]]
+        with SteppedClient(server) as client:
+            replies = [client.exchange(s) for s in list(log_samples())[:4]]
     finally:
         server.stop()
-    assert [r.status_name for r in replies] == ["error"] * 3
+    # The first reply is answered before any step (window_filling); from the first failed
+    # push on, "error".
+    assert [r.status_name for r in replies] == ["window_filling"] + ["error"] * 3
     assert all(r.K == (0.0,) * 4 and r.D == (0.0,) * 4 for r in replies)
-    assert server.metrics.snapshot()["fallbacks"] == {"error": 3}
+    assert server.metrics.snapshot()["fallbacks"] == {"window_filling": 1, "error": 3}
 
 
 def test_sequence_numbers_are_serial_per_sender():
@@ -244,7 +244,8 @@ def test_reference_datagram_is_what_the_client_decodes(server, log_samples):
         datagram = raw.recv(65535)
     reply = unpack_reference(datagram)
     assert len(datagram) == 360 and reply.seq_answered == 3
-    assert reply.client_time_ns == 123456789 and reply.step_latency_s > 0
+    assert reply.client_time_ns == 123456789
+    assert reply.step_latency_s == 0.0 and reply.step_index == 0  # no step computed it yet
 
 
 def test_serve_command_announces_loopback_and_stops_on_sigterm(tmp_path, log_samples):
@@ -286,14 +287,15 @@ def post(server, path: str, body) -> tuple[int, dict]:
 
 def test_therapist_change_starts_on_the_next_sample_and_is_logged(server, log_samples):
     index = FEATURES.index("step_clearance_r")
-    with Client(server.udp_address, timeout_s=5) as client:
+    with SteppedClient(server) as client:
         samples = log_samples(repeat=2)
         for _ in range(200):
             before = client.exchange(next(samples))
         assert before.status_name == "ok" and before.mu_f[index] != np.float32(0.12)
         assert post(server, "api/override", {"feature": "step_clearance_r", "value": 0.12}) == (
             200, {"command": {"overrides": {"step_clearance_r": 0.12}, "phase_advance": 0.0}})
-        after = client.exchange(next(samples))  # the very next sample moves toward it
+        client.exchange(next(samples))  # the next sample's step ramps toward it; the reply
+        after = client.exchange(next(samples))  # to the one after carries that step
         assert abs(after.mu_f[index] - 0.12) < abs(before.mu_f[index] - 0.12)
         assert post(server, "api/reset", {})[0] == 200
     changes = server.session.changes

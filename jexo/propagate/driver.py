@@ -10,6 +10,7 @@ server (:mod:`jexo.serve.udp`) and replay drive the loop through it.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import time
 from typing import NamedTuple
@@ -32,6 +33,8 @@ from jexo.propagate.realtime import (
     transparent,
 )
 from jexo.propagate.step import Reference
+
+NEVER = 2**30  # a step_every no stream reaches: ingest only
 
 
 class SensorClock:
@@ -95,19 +98,29 @@ class RealtimeController:
         self.clock = SensorClock()
         self._key = jax.random.key(seed)
         self._serve = make_serve_step(controller.config, config)
+        # The same loop that never steps: a sample ingested while a newer one waits (a
+        # driver that fell behind steps on the newest sample only, not on each stale one).
+        self._ingest = make_serve_step(controller.config,
+                                       dataclasses.replace(config, step_every=NEVER))
         # Committed to one device from the start: the jitted call's outputs are, and a state
         # whose placement changes between calls would be compiled again.
         self._device = jax.devices()[0]
         self.reset()
         # Compile now, with the argument types push uses (numpy inputs, this state's types).
         warm = Sample(np.float32(0.0), np.zeros(len(RAW_COLUMNS), np.float32))
-        jax.block_until_ready(self._serve(controller.run_params, self.state, warm, self.command,
+        for program in (self._serve, self._ingest):
+            jax.block_until_ready(program(controller.run_params, self.state, warm, self.command,
                                           self._key))
 
     def reset(self) -> None:
         """A new stream: empty window, no previous sample time, zero reference, no stats."""
-        self.state = jax.device_put(init_state(self.config), self._device)
         self.clock.reset()
+        self.reset_loop()
+
+    def reset_loop(self) -> None:
+        """:meth:`reset` but the sensor clock (its owner, a thread ahead of this one, has
+        reset it and moved on)."""
+        self.state = jax.device_put(init_state(self.config), self._device)
         self.self_selected: np.ndarray | None = None
         # Bounded: a server runs for hours; the last 100k samples (5 min at 333 Hz) suffice.
         self.latencies: collections.deque[float] = collections.deque(maxlen=100_000)
@@ -131,18 +144,25 @@ class RealtimeController:
         """
         return self.push_after(sample, self.clock.advance(t), key)
 
-    def push_after(self, sample, dt: float, key=None) -> Tick:
+    def push_after(self, sample, dt: float, key=None, *, step: bool = True,
+                   arrived: float | None = None) -> Tick:
         """Feed one raw sample taken ``dt`` seconds after the stream's last accepted one (the
-        caller advanced :attr:`clock` itself, e.g. to ramp a command by the same ``dt``)."""
+        caller advanced :attr:`clock` itself, e.g. to ramp a command by the same ``dt``).
+
+        ``step=False``: ingest only, even where a step is due (it runs on a later sample).
+        ``arrived`` (``time.perf_counter()``): when the sample arrived; the latency, and so
+        the deadline, then counts from it (a sample that waited for an earlier one's step).
+        """
         if isinstance(sample, dict):
             values = np.array([sample.get(c, np.nan) for c in RAW_COLUMNS], np.float32)
         else:
             values = np.asarray(sample, np.float32).reshape(len(RAW_COLUMNS))
         steps_before = int(self.state.counters.steps)
-        start = time.perf_counter()
-        state, reference = self._serve(self.controller.run_params, self.state,
-                                       Sample(np.float32(dt), values), self.command,
-                                       self._key if key is None else key)
+        start = time.perf_counter() if arrived is None else arrived
+        program = self._serve if step else self._ingest
+        state, reference = program(self.controller.run_params, self.state,
+                                   Sample(np.float32(dt), values), self.command,
+                                   self._key if key is None else key)
         reference, status, steps, self_selected = jax.device_get(
             (reference, state.status, state.counters.steps, state.self_selected))
         latency = time.perf_counter() - start

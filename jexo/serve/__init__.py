@@ -6,7 +6,8 @@
 Modules, one idea each:
     protocol.py   the versioned binary wire format (docs/protocol.md), pack/unpack
     client.py     a Python client (users, tests, scripts/soak.py)
-    udp.py        the UDP loop: peer check, validate -> ramp -> push -> reply -> record
+    udp.py        the UDP loop: peer check, validate -> ramp -> reply at once -> hand over
+    stepper.py    the step on its own thread; the reply rule (held reference, late)
     auth.py       the page's token: generated or given, constant-time check
     ramp.py       bounded-rate therapist commands (never a step)
     session.py    the therapist's target, change log, dead-man, the latest reference

@@ -88,9 +88,9 @@ class Metrics:
         with self._lock:
             self.drops[reason] += 1
 
-    def handled(self, latency_s: float, status: str, stepped: bool = False) -> None:
-        """Record one sample pushed into the controller: the time it took and, unless "ok",
-        the fallback reason of its reply."""
+    def pushed(self, latency_s: float, stepped: bool = False) -> None:
+        """Record one sample pushed into the controller (the step thread): the time from
+        its arrival to the result (queueing, ingest and the step when one ran)."""
         with self._lock:
             self._latency[self._count % len(self._latency)] = latency_s
             self._count += 1
@@ -99,7 +99,11 @@ class Metrics:
                 self.max_latency_s = latency_s
             self.deadline_misses += latency_s > self.deadline_s
             self.controller_steps += bool(stepped)
-            if status != "ok":
+
+    def answered(self, status: str) -> None:
+        """Record one reply's status (the UDP thread); a fallback is counted by reason."""
+        if status != "ok":
+            with self._lock:
                 self.fallbacks[status] += 1
 
     def latency_percentiles(self, which: str = "step") -> dict[str, float | None]:

@@ -13,8 +13,12 @@ One session is one directory ``ROOT/<UTC start>[_<label>]/`` holding:
 - ``stream.bin``: one fixed-size little-endian record per handled sample
   (:data:`STREAM_FIELDS`, struct :data:`STREAM_STRUCT`, also written into ``session.json``):
   the sample exactly as received (float64), the therapist command the controller got (after
-  the ramp), the reply's status and the 40 numbers of the reference sent (float32, as the
-  controller computes them): what ``jexo replay`` feeds back through the controller. Binary
+  the ramp), the loop's status, step count and 40 numbers of the reference after this
+  sample (float32, as the controller computes them), the push latency (arrival -> result),
+  and what the reply to it carried (``reply_status``, ``reply_step_index``: the sample was
+  answered at once with the reference of that step, held; :mod:`jexo.serve.stepper`) and
+  ``step_skipped`` (ingested without its step: a newer sample waited): what ``jexo replay``
+  feeds back through the controller. Binary
   because packing a record costs the writer thread ~1 us where formatting 75 numbers as text
   costs ~50 us, time it would hold the GIL against the UDP loop; a record cut short by a
   kill is simply not read. ``numpy.fromfile(path, jexo.serve.record.STREAM_DTYPE)`` reads it;
@@ -58,7 +62,7 @@ STREAM_FILE = "stream.bin"
 CHANGES_FILE = "changes.jsonl"
 SAMPLES_STEM = "samples_{:03d}"
 SESSION_FORMAT = "jexo-session"
-SESSION_VERSION = 1
+SESSION_VERSION = 2  # 2: the reply's own status and step, step_skipped
 
 OUTPUT_COLUMNS = (*(f"theta_d_{j}" for j in names.JOINTS),
                   *(f"dtheta_d_{j}" for j in names.JOINTS),
@@ -71,7 +75,8 @@ STREAM_FIELDS = (("wall_time_unix_s", "d"), ("seq", "I"), ("restart", "B"),
                  ("sample_time_s", "d"), *((name, "d") for name in SENSOR_FIELDS),
                  ("cmd_mask_bits", "I"), *((name, "f") for name in COMMAND_COLUMNS[1:]),
                  ("status", "B"), ("stepped", "B"), ("step_index", "I"),
-                 *((name, "f") for name in OUTPUT_COLUMNS), ("push_latency_s", "f"))
+                 *((name, "f") for name in OUTPUT_COLUMNS), ("push_latency_s", "f"),
+                 ("reply_status", "B"), ("reply_step_index", "I"), ("step_skipped", "B"))
 STREAM_COLUMNS = tuple(name for name, _ in STREAM_FIELDS)
 STREAM_STRUCT = "<" + "".join(code for _, code in STREAM_FIELDS)
 _NUMPY_CODES = {"d": "<f8", "f": "<f4", "I": "<u4", "B": "u1"}

@@ -184,7 +184,9 @@ def replay_session(directory: str | Path, model: str | None = None, progress: bo
         realtime.command = CommandArrays(mask_from_bits(int(command[0])),
                                          command[1:-1].astype(np.float32),
                                          np.float32(command[-1]))
-        tick = realtime.push(row[_SENSORS], float(row[_COL["sample_time_s"]]))
+        tick = realtime.push_after(row[_SENSORS],
+                                   realtime.clock.advance(float(row[_COL["sample_time_s"]])),
+                                   step=not row[_COL["step_skipped"]])
         ref = tick.reference
         got = np.concatenate([np.ravel(x) for x in (ref.theta_d, ref.dtheta_d, ref.K, ref.D,
                                                     ref.mu_f, ref.sigma_f)]).astype(np.float64)

@@ -1,7 +1,8 @@
 """``jexo serve``: the UDP loop and the therapist's page together, with a clean shutdown.
 
-The UDP loop runs in its own thread (its step releases the GIL inside XLA); the page runs
-on uvicorn. SIGINT / SIGTERM stop both: the page's streams close, the loop finishes the
+The UDP loop runs in its own thread and the step in another (:mod:`jexo.serve.stepper`:
+XLA releases the GIL while the step runs, so replies go out meanwhile); the page runs on
+uvicorn. SIGINT / SIGTERM stop both: the page's streams close, the loop finishes the
 datagram in hand, sockets close, and :meth:`JexoServer.run` returns.
 """
 
@@ -14,7 +15,6 @@ import math
 import signal
 import socket
 import threading
-from collections.abc import Callable
 
 import numpy as np
 import uvicorn
@@ -53,18 +53,24 @@ def load_realtime(run_dir, *, seed: int = 0, step_every: int = 1,
 
 
 def warm_up(realtime, seconds: float = 0.4) -> None:
-    """Run every path of the loop once (filling, stepping, late, on time), then reset.
+    """Run every path of the loop once (filling, stepping, skipping a step, late, on time,
+    a therapist command), then reset.
 
     Each path can hand the next push arguments of another type (a committed array, a weak
     type), which jit compiles once more: seconds on a small CPU. Doing it here keeps those
-    compilations off the exoskeleton's first real samples.
+    compilations off the exoskeleton's first real samples; the server counts any that
+    happen after it (``/health``, ``compilations_after_warm_up``).
     """
     deadline_s = realtime.deadline_s
     n = int(seconds * SENSOR_RATE_HZ)  # more than the 300 ms window: the step runs
+    commands = (None, CommandRamp().arrays)  # the ramp's numpy arrays, as the server sends
     for i in range(2 * n):
         realtime.deadline_s = 0.0 if i < n else math.inf  # late steps, then on-time ones
-        realtime.push(np.zeros(len(RAW_COLUMNS)), i / SENSOR_RATE_HZ)
+        realtime.command = commands[i % 2]
+        realtime.push_after(np.zeros(len(RAW_COLUMNS)), 0.0 if i == 0 else 1 / SENSOR_RATE_HZ,
+                            step=i % 3 != 1)
     realtime.deadline_s = deadline_s
+    realtime.command = None
     realtime.reset()
 
 
@@ -79,9 +85,8 @@ class _Uvicorn(uvicorn.Server):
 class JexoServer:
     """One exoskeleton's server: UDP references on ``port``, the page on ``ui_port``.
 
-    Ports 0 pick free ones; :attr:`udp_address` and :attr:`ui_address` say which. ``reset``
-    starts a new stream on the controller when a client sends seq 0 (default: the
-    RealtimeController's reset).
+    Ports 0 pick free ones; :attr:`udp_address` and :attr:`ui_address` say which. A
+    client's seq 0 starts a new stream on the controller.
 
     Access: ``token`` guards the page, its websocket and its API (None is allowed on
     loopback only); ``peer`` pins the UDP sender (required beyond loopback). ``recorder``:
@@ -91,8 +96,7 @@ class JexoServer:
     """
 
     def __init__(self, realtime: RealtimeController, host: str = "127.0.0.1", port: int = 0,
-                 ui_port: int = 0, session: Session | None = None,
-                 reset: Callable[[], None] | None = None, token: str | None = None,
+                 ui_port: int = 0, session: Session | None = None, token: str | None = None,
                  peer: str | None = None, ramp: CommandRamp | None = None, recorder=None,
                  realtime_priority: int | None = None):
         if token is None and not is_loopback(host):
@@ -103,8 +107,8 @@ class JexoServer:
         # Count deadline misses against the loop's own deadline, where it has one.
         self.metrics = Metrics(deadline_s=getattr(realtime, "deadline_s", SENSOR_PERIOD_S))
         self.ramp = ramp or CommandRamp()
-        self.udp = UdpServer(realtime, self.session, self.metrics, host, port, reset=reset,
-                             peer=peer, ramp=self.ramp, realtime_priority=realtime_priority)
+        self.udp = UdpServer(realtime, self.session, self.metrics, host, port, peer=peer,
+                             ramp=self.ramp, realtime_priority=realtime_priority)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -1,12 +1,15 @@
-"""The UDP server: a thin Python loop around the real-time controller.
+"""The UDP server: a thin Python loop in front of the step thread.
 
 Per datagram: check the sender (address pinning, below) -> validate -> ramp the applied
-therapist command one tick toward the target -> push the sample into the controller ->
-reply the latest Reference to the sender -> hand the tick to the session recorder. Invalid
-datagrams (wrong sender, truncated, malformed, wrong magic or version, out of order) are
-counted by reason and dropped without a reply: they change nothing. A controller exception
-is counted and answered with the safe fallback (K = D = 0). Nothing a client sends stops the
-loop. NaN samples are passed on: the controller's own fallback handles them.
+therapist command one tick toward the target -> hand the sample to the step thread and
+reply at once with the latest reference (:mod:`jexo.serve.stepper`: a reply never waits
+for a step) -> publish it for the page. The step thread pushes the sample into the
+controller and hands its row to the session recorder. Invalid datagrams (wrong sender,
+truncated, malformed, wrong magic or version, out of order) are counted by reason and
+dropped without a reply: they change nothing. A controller exception is counted and
+answered with the safe fallback (K = D = 0). Nothing a client sends stops the loop. NaN
+samples are answered ``bad_sensor`` and passed on: the controller's own fallback handles
+them.
 
 Peer: the loop accepts samples only from the configured peer address (``peer="HOST"`` or
 ``"HOST:PORT"``); without one it accepts loopback senders only, and a server bound beyond
@@ -27,24 +30,20 @@ import socket
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
 
-import numpy as np
-
-from jexo import names
 from jexo.errors import ConfigError
-from jexo.names import STATUS_CODES
+from jexo.names import OTHER_STATUS_CODE, STATUS_CODES
 from jexo.propagate.driver import RealtimeController
 from jexo.serve.metrics import Metrics
 from jexo.serve.protocol import ProtocolError, pack_reference_values, unpack_sensor
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Published, Session
+from jexo.serve.stepper import N_OUTPUTS, Stepper
 
 logger = logging.getLogger("jexo.serve")
 
 MAX_DATAGRAM = 65535  # read whole datagrams so an oversized one is seen as such
 MAX_SENDERS = 64  # sequence state kept for this many recent senders
-N_OUTPUTS = 4 * len(names.JOINTS) + 2 * len(names.FEATURES)  # 40 numbers per reference
 _ZEROS = [0.0] * N_OUTPUTS
 
 
@@ -109,22 +108,23 @@ class SequenceTracker:
 class UdpServer:
     """Serve references over UDP; ``port=0`` picks a free port (see :attr:`address`).
 
+    ``realtime``: the driver; from now on only this server's step thread pushes into it.
     ``recorder`` (optional): an object with ``record(row)`` taking one tuple per handled
     sample (see :data:`jexo.serve.record.STREAM_COLUMNS`); it must not block.
     """
 
     def __init__(self, realtime: RealtimeController, session: Session, metrics: Metrics,
                  host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
-                 reset: Callable[[], None] | None = None, peer: str | None = None,
+                 peer: str | None = None,
                  ramp: CommandRamp | None = None, recorder=None,
                  realtime_priority: int | None = None):
         if peer is None and not is_loopback(host):
             raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
                               f"of the exoskeleton's computer (--peer HOST[:PORT])")
         self.realtime, self.session, self.metrics = realtime, session, metrics
-        self.reset = reset  # called when a stream starts (seq 0)
         self.peer = PeerFilter(peer)
         self.ramp = ramp or CommandRamp()
+        self.stepper = Stepper(realtime, pushed=metrics.pushed)
         self.recorder = recorder
         if realtime_priority is not None and not 1 <= realtime_priority <= 99:
             raise ConfigError(f"realtime priority must be 1..99 (SCHED_FIFO), got "
@@ -135,17 +135,16 @@ class UdpServer:
         self.socket.settimeout(poll_s)  # how often the loop looks at the stop flag
         self.address = self.socket.getsockname()
         self._sequences = SequenceTracker()
-        self._steps = 0
-        self.last_push_s = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def handle(self, datagram: bytes, sender) -> bytes | None:
+    def handle(self, datagram: bytes, sender, received: float | None = None) -> bytes | None:
         """One datagram in -> the reply datagram, or None if it was dropped.
 
-        Sets :attr:`last_push_s`, the controller's share of the time spent.
+        ``received``: ``time.perf_counter()`` when it arrived (now if None). Never waits for
+        a step: the reply is the step thread's latest reference (:mod:`jexo.serve.stepper`).
         """
-        self.last_push_s = 0.0
+        received = time.perf_counter() if received is None else received
         self.metrics.received()
         if not self.peer.allows(sender):
             self.metrics.dropped("wrong_peer")
@@ -154,49 +153,32 @@ class UdpServer:
             message = unpack_sensor(datagram)
         except ProtocolError as err:
             self.metrics.dropped(err.reason)
-            logger.debug("dropped datagram from %s: %s", sender, err)
             return None
         if not self._sequences.accept(sender, message.seq):
             self.metrics.dropped("out_of_order")
             return None
         restart = message.seq == 0
-        push_s = 0.0
         try:
             if restart:
-                (self.reset or self.realtime.reset)()
+                self.stepper.restart()
             # The driver owns the sensor clock: one dt for the ramp and the loop.
-            dt = self.realtime.clock.advance(message.sample_time_s)
-            self.realtime.command = self.ramp.tick(self.session.target,
-                                                   self.realtime.self_selected,
-                                                   dt if dt > 0 else 0.0)
-            pushed = time.perf_counter()
-            tick = self.realtime.push_after(np.asarray(message.values), dt)
-            push_s = time.perf_counter() - pushed
-            stepped, status = bool(tick.stepped), tick.status
-            self._steps += stepped
-            ref = tick.reference  # wire order: theta_d, dtheta_d, K, D, mu_f, sigma_f
-            values = (ref.theta_d.tolist() + ref.dtheta_d.tolist() + ref.K.tolist()
-                      + ref.D.tolist() + ref.mu_f.tolist() + ref.sigma_f.tolist())
-            if len(values) != N_OUTPUTS:
-                raise ValueError(f"the controller returned {len(values)} numbers, not "
-                                 f"{N_OUTPUTS}")
+            dt = self.stepper.clock.advance(message.sample_time_s)
+            command = self.ramp.tick(self.session.target, self.stepper.self_selected,
+                                     dt if dt > 0 else 0.0)
+            reply = self.stepper.submit(message.seq, restart, message.sample_time_s,
+                                        message.values, dt, command, self.ramp.record_fields,
+                                        received)
+            status, step_index, latency, values = reply
         except Exception:  # the loop must survive anything; the exo goes transparent
-            logger.exception("controller failed on sample seq %d", message.seq)
-            stepped, status = False, "error"
-            values = _ZEROS
-        code = STATUS_CODES.get(status, STATUS_CODES["other"])
-        step_index = self._steps % 2**32
-        reply = pack_reference_values(code, message.seq, step_index, message.client_time_ns,
-                                      time.time_ns(), push_s, values)
-        if self.recorder is not None:
-            self.recorder.record((time.time(), message.seq, int(restart), message.sample_time_s,
-                                  *message.values, *self.ramp.record_fields, code,
-                                  int(stepped), step_index, *values, push_s))
+            logger.exception("server failed on sample seq %d", message.seq)
+            status, step_index, latency, values = "error", 0, 0.0, _ZEROS
+        code = STATUS_CODES.get(status, OTHER_STATUS_CODE)
+        out = pack_reference_values(code, message.seq, step_index, message.client_time_ns,
+                                    time.time_ns(), latency, values)
         self.session.publish(Published(status, message.seq, step_index, message.sample_time_s,
-                                       push_s, values, self.ramp.arrays))
-        self.metrics.handled(push_s, status, stepped)
-        self.last_push_s = push_s
-        return reply
+                                       latency, values, self.ramp.arrays))
+        self.metrics.answered(status)
+        return out
 
     def serve_forever(self) -> None:
         """Receive, handle and answer datagrams until :meth:`stop`."""
@@ -213,15 +195,14 @@ class UdpServer:
                 logger.exception("UDP receive failed")  # e.g. ICMP port unreachable
                 continue
             received = time.perf_counter()
-            reply = self.handle(datagram, sender)
+            reply = self.handle(datagram, sender, received)
             if reply is not None:
                 try:
-                    # The server's own path: receive -> reply handed to the kernel, the
-                    # controller excluded; the sendto call is measured on its own.
+                    # The server's own path: receive -> reply handed to the kernel; the
+                    # sendto call is measured on its own.
                     sending = time.perf_counter()
                     self.socket.sendto(reply, sender)
-                    self.metrics.sent(sending - received - self.last_push_s,
-                                      time.perf_counter() - sending)
+                    self.metrics.sent(sending - received, time.perf_counter() - sending)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
 
@@ -242,9 +223,21 @@ class UdpServer:
         self._thread.start()
         return self._thread
 
+    @property
+    def recorder(self):
+        return self._recorder
+
+    @recorder.setter
+    def recorder(self, recorder) -> None:
+        """``recorder.record(row)`` gets every processed sample's row, from the step thread."""
+        self._recorder = recorder
+        self.stepper.record = None if recorder is None else recorder.record
+
     def stop(self) -> None:
-        """Stop the loop (within ``poll_s``), wait for it and close the socket."""
+        """Stop the loop (within ``poll_s``) and the step thread; close the socket."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
+        self.stepper.wait_idle(timeout_s=5)
+        self.stepper.stop()
         self.socket.close()
