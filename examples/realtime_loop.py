@@ -21,8 +21,9 @@ from importlib import resources
 import jax
 import numpy as np
 
-from jexo.data.channels import derive_velocities
 from jexo.data.log import read_trial
+from jexo.data.pipeline import with_velocities
+from jexo.data.window import WindowConfig
 from jexo.models import ArtefactMeta, FEMConfig, init_controller_params, save_artefact
 from jexo.names import RAW_COLUMNS
 from jexo.propagate.command import Command
@@ -61,15 +62,15 @@ def main() -> int:
         random_artefact(args.model, args.hidden)
     log = args.log or resources.files("jexo.data.examples") / "real_walk_1p35ms.csv"
     trial = read_trial(log)
-    columns = {**trial.columns, **derive_velocities(trial.time, trial.columns)}
+    columns = with_velocities(trial)  # as the training pipeline does
     samples = np.stack([columns[c] for c in RAW_COLUMNS], axis=1)
     duration = trial.time[-1] - trial.time[0] + np.median(np.diff(trial.time))
 
     controller = load(args.model, mode=args.mode, n_samples=args.n_samples)
     command = Command(dict((k, float(v)) for k, v in args.override), args.phase_advance)
     config = RealtimeConfig(step_every=args.step_every,
-                            thigh_length_m=trial.meta["thigh_length_m"],
-                            shank_length_m=trial.meta["shank_length_m"])
+                            window=WindowConfig(thigh_length_m=trial.meta["thigh_length_m"],
+                                                shank_length_m=trial.meta["shank_length_m"]))
     start = time.perf_counter()
     rt = RealtimeController(controller, config, command)
     print(f"{controller}; compiled in {time.perf_counter() - start:.1f} s; log {log} "

@@ -55,8 +55,9 @@ def test_constructed_walk_end_to_end(walk_file):
     dhip_l = -WALK["amplitude"] * omega * np.sin(omega * (p.time - WALK["first_strike_s"]))
     j = names.OUTPUTS.index("dhip_l")
     np.testing.assert_allclose(p.kinematics[1:-1, j], dhip_l[1:-1], atol=0.01)
-    np.testing.assert_array_equal(p.channels[:, names.CHANNELS.index("dhip_l")],
-                                  p.kinematics[:, j])
+    # The channel is the float32 window's interpolation of the same derived velocities.
+    np.testing.assert_allclose(p.channels[:, names.CHANNELS.index("dhip_l")],
+                               p.kinematics[:, j], rtol=1e-6, atol=2e-6)
 
 
 def test_marked_events_take_precedence(tmp_path, walk_file):

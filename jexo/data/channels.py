@@ -56,10 +56,21 @@ def compute_channels(columns: dict, thigh_length: float = THIGH_LENGTH_M,
     return xp.stack([xp.asarray(c) for c in stacked], axis=-1)
 
 
-def derive_velocities(time: np.ndarray, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def derive_velocities(time: np.ndarray, columns: dict[str, np.ndarray],
+                      span_s: float | None = None) -> dict[str, np.ndarray]:
     """The joint velocity columns [rad/s] that ``columns`` lacks, by central differences.
 
-    Second-order accurate on non-uniform grids (``np.gradient`` with the time stamps).
+    ``span_s=None``: second-order accurate differences of neighbouring samples on their
+    non-uniform times (``np.gradient``). ``span_s``: ``(x(t + span) - x(t - span)) / (2 span)``
+    of the samples' linear interpolant at each sample, one-sided within ``span`` of the ends
+    (on a uniform grid of step ``span`` this is ``np.gradient``: a 100 Hz grid's derivative
+    evaluated at every raw sample).
     """
-    return {"d" + joint: np.gradient(columns[joint], time)
-            for joint in names.JOINTS if "d" + joint not in columns}
+    missing = [joint for joint in names.JOINTS if "d" + joint not in columns]
+    if span_s is None:
+        return {"d" + joint: np.gradient(columns[joint], time) for joint in missing}
+    after = np.minimum(time + span_s, time[-1])
+    before = np.maximum(time - span_s, time[0])
+    return {"d" + joint: (np.interp(after, time, columns[joint])
+                          - np.interp(before, time, columns[joint])) / (after - before)
+            for joint in missing}

@@ -1,7 +1,10 @@
 """Windows and labels for training (paper Sec. II-B): 30 samples (300 ms), step 5 (50 ms).
 
-Each window's labels are the 12 features and 8 joint kinematics at its last sample; windows
-whose last sample lies outside a complete stride of both legs are dropped. Nothing is
+The windows are the real-time loop's (:mod:`jexo.data.window`, through
+:func:`jexo.data.pipeline.process_trial`). Each window's labels are the 12 features and 8
+joint kinematics at its last sample; windows whose last sample lies outside a complete
+stride of both legs, and windows that span a restart of the window (a sensor gap: the
+real-time loop is transparent there), are dropped. Nothing is
 normalised here: :mod:`jexo.models.normalization` fits its statistics on training subjects
 only and the artefact stores them.
 """
@@ -52,17 +55,18 @@ class Dataset:
         return np.isin(self.subject, wanted)
 
 
-def window_ends(valid: np.ndarray, length: int = names.WINDOW_LENGTH,
-                step: int = names.WINDOW_STEP) -> np.ndarray:
-    """Indices of the last sample of each kept window: every ``step``-th, valid ones only."""
+def window_ends(valid: np.ndarray, since_restart: np.ndarray,
+                length: int = names.WINDOW_LENGTH, step: int = names.WINDOW_STEP) -> np.ndarray:
+    """Indices of the last sample of each kept window: every ``step``-th, valid ones whose
+    window lies after the last restart only."""
     ends = np.arange(length - 1, len(valid), step)
-    return ends[valid[ends]]
+    return ends[valid[ends] & (since_restart[ends] >= length - 1)]
 
 
 def trial_windows(processed: ProcessedTrial, length: int = names.WINDOW_LENGTH,
                   step: int = names.WINDOW_STEP) -> tuple[np.ndarray, np.ndarray]:
     """``(windows (n, length, C), ends (n,))`` of one processed trial."""
-    ends = window_ends(processed.valid, length, step)
+    ends = window_ends(processed.valid, processed.since_restart, length, step)
     view = np.lib.stride_tricks.sliding_window_view(processed.channels, length, axis=0)
     # sliding_window_view puts the window axis last: (T - length + 1, C, length).
     return np.swapaxes(view[ends - (length - 1)], 1, 2), ends

@@ -1,10 +1,16 @@
 """One trial through the data pipeline: log -> 100 Hz channels, labels and strides.
 
 Stages (each its own module and tests): heel strikes on the raw samples
-(:mod:`~jexo.data.events`), resampling to 100 Hz (:mod:`~jexo.data.resample`), derived
-velocities and FEM channels (:mod:`~jexo.data.channels`), forward kinematics
-(:mod:`~jexo.data.kinematics`), stride features and per-sample labels
-(:mod:`~jexo.data.features`).
+(:mod:`~jexo.data.events`), the FEM's channels at 100 Hz from the one causal window
+(:mod:`~jexo.data.window`: every raw sample pushed as the real-time loop pushes it),
+forward kinematics (:mod:`~jexo.data.kinematics`), stride features and per-sample labels
+(:mod:`~jexo.data.features`), joint kinematics labels resampled onto the window's grid
+(:mod:`~jexo.data.resample`).
+
+A log without joint velocities gets them before anything else (:func:`with_velocities`:
+central differences over one grid period, +-10 ms, evaluated at each raw sample), so that
+its samples are what an X2 streams (the X2 always sends velocities); the window then
+treats them like measured ones.
 """
 
 from __future__ import annotations
@@ -14,7 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jexo import names
-from jexo.data.channels import compute_channels, derive_velocities
+from jexo.data import window
+from jexo.data.channels import derive_velocities
 from jexo.data.events import (
     EventConfig,
     gait_phase,
@@ -32,7 +39,7 @@ from jexo.data.features import (
 )
 from jexo.data.kinematics import relative_foot_position
 from jexo.data.log import Trial
-from jexo.data.resample import resample
+from jexo.data.resample import interpolate
 from jexo.errors import ConfigError
 
 EVENT_SOURCES = ("auto", "marks", "load")
@@ -53,8 +60,9 @@ class PipelineConfig:
 class ProcessedTrial:
     """A trial at ``rate_hz``; rows of every array are the samples of ``time``."""
 
-    time: np.ndarray  # (T,) s
-    channels: np.ndarray  # (T, C) FEM input in config.channels order, physical units
+    time: np.ndarray  # (T,) s, the window's grid (jexo.data.window.run_log)
+    channels: np.ndarray  # (T, C) float32 FEM input in config.channels order, physical units
+    since_restart: np.ndarray  # (T,) grid points since the window last restarted (a gap)
     features: np.ndarray  # (T, 12) FEATURES order; NaN outside a complete stride
     kinematics: np.ndarray  # (T, 8) OUTPUTS order (rad, rad/s)
     valid: np.ndarray  # (T,) bool: inside a complete stride of both legs
@@ -63,6 +71,7 @@ class ProcessedTrial:
     landings: list[Landing]  # every heel strike of both legs, in time order
     heel_strikes: dict[str, np.ndarray]  # leg -> strike times [s]
     event_source: str  # "marks" or "load"
+    rejected_samples: int  # raw samples the window did not accept (implausible values)
     meta: dict
     name: str
 
@@ -90,22 +99,31 @@ def detect_heel_strikes(trial: Trial, config: PipelineConfig = PipelineConfig()
     return strikes, source
 
 
+def with_velocities(trial: Trial, rate_hz: float = names.SAMPLE_RATE_HZ
+                    ) -> dict[str, np.ndarray]:
+    """The trial's columns, with the joint velocities it lacks derived at each raw sample
+    over +-1 grid period (:func:`jexo.data.channels.derive_velocities`; the 100 Hz grid's
+    central difference, as the pipeline computed them on the grid before the window)."""
+    return {**trial.columns, **derive_velocities(trial.time, trial.columns, 1.0 / rate_hz)}
+
+
 def process_trial(trial: Trial, config: PipelineConfig = PipelineConfig()) -> ProcessedTrial:
     """Run the pipeline on one validated trial (see the module docstring)."""
     thigh, shank = trial.meta["thigh_length_m"], trial.meta["shank_length_m"]
     strikes, source = detect_heel_strikes(trial, config)
 
     # Stride paths from the raw samples: the strike times fall between them.
-    raw = trial.columns
+    raw = with_velocities(trial, config.rate_hz)
     raw_dx, raw_dz = relative_foot_position(raw["hip_l"], raw["knee_l"], raw["hip_r"],
                                             raw["knee_r"], raw["trunk"], thigh, shank)
 
-    continuous = {k: v for k, v in raw.items() if k not in ("time", "heel_strike_l",
-                                                            "heel_strike_r")}
-    time, cols = resample(trial.time, continuous, config.rate_hz)
-    cols.update(derive_velocities(time, cols))
-    channels = compute_channels(cols, thigh, shank, config.channels)
-    kinematics = np.column_stack([cols[name] for name in names.OUTPUTS])
+    grid = window.run_log(trial.time, np.column_stack([raw[c] for c in names.RAW_COLUMNS]),
+                          window.WindowConfig(rate_hz=config.rate_hz, channels=config.channels),
+                          segment_lengths=(thigh, shank))
+    time = grid.time
+    kinematics = np.column_stack(
+        list(interpolate(time, trial.time, {name: raw[name] for name in names.OUTPUTS})
+             .values()))
 
     labels, phases, strides, landings = [], [], [], []
     for side in names.SIDES:
@@ -117,8 +135,10 @@ def process_trial(trial: Trial, config: PipelineConfig = PipelineConfig()) -> Pr
         landings.extend(leg_landings(side, trial.time, raw_dx, raw_dz, strikes[side]))
     features = feature_matrix(*labels)
     return ProcessedTrial(
-        time=time, channels=channels, features=features, kinematics=kinematics,
+        time=time, channels=grid.channels, since_restart=grid.points, features=features,
+        kinematics=kinematics,
         valid=np.all(np.isfinite(features), axis=1), phase=np.column_stack(phases),
         strides=sorted(strides, key=lambda s: (s.start_s, s.leg)),
         landings=sorted(landings, key=lambda s: (s.time_s, s.leg)), heel_strikes=strikes,
-        event_source=source, meta=trial.meta, name=trial.name)
+        event_source=source, rejected_samples=int(grid.rejected.sum()), meta=trial.meta,
+        name=trial.name)

@@ -30,4 +30,10 @@ def resample(time: np.ndarray, columns: dict[str, np.ndarray],
         ``(grid (T,), {name: values (T,)})``.
     """
     grid = uniform_grid(float(time[0]), float(time[-1]), rate_hz)
-    return grid, {name: np.interp(grid, time, values) for name, values in columns.items()}
+    return grid, interpolate(grid, time, columns)
+
+
+def interpolate(grid: np.ndarray, time: np.ndarray, columns: dict[str, np.ndarray]
+                ) -> dict[str, np.ndarray]:
+    """Columns given at ``time`` (strictly increasing), linearly interpolated at ``grid``."""
+    return {name: np.interp(grid, time, values) for name, values in columns.items()}
