@@ -25,9 +25,9 @@ import jexo
 from jexo.data.dataset import trial_windows
 from jexo.data.log import read_trial
 from jexo.data.pipeline import process_trial
+from jexo.evaluate.predict import predict_feature_gaussian
 from jexo.names import FEATURES, TRIAL_CONDITIONS
 from jexo.propagate.step import StepConfig
-from jexo.train.evaluate import predict_feature_gaussian
 
 PHASE_BINS = 5
 SPEED_EDGES = (0.0, 0.3, 0.6, 0.9, 2.0)  # m/s

@@ -16,8 +16,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from jexo.evaluate.goals import GOALS
+from jexo.evaluate.plots import COMMAND_RESPONSE_FILE
+from jexo.evaluate.reference import controller_reference
+from jexo.evaluate.response import QUANTITIES, reference_strides
+from jexo.evaluate.sweep import (
+    CHANGE_PAIRS,
+    SWEEPS,
+    change_key,
+    command_for,
+    command_response,
+    measure,
+    sweep_values,
+)
+from jexo.evaluate.walking import Walking, level_walking, segment_lengths_from_logs
 from jexo.names import CHANNELS, FEATURES, TRIAL_CONDITIONS
-from jexo.train import command_response as cr
 
 DT = 0.05  # window spacing [s]
 STRIDE_S = 2.0  # landings fall on window times: the implied features are exact there
@@ -70,7 +83,7 @@ def scripted_walking(lengths=((0.40, 0.42), (0.37, 0.39)), seconds=12.0):
     n = len(t)
     thigh = np.concatenate([np.full(len(p[0]), lengths[p[2]][0]) for p in parts])
     shank = np.concatenate([np.full(len(p[0]), lengths[p[2]][1]) for p in parts])
-    return cr.Walking(windows=np.zeros((n, 30, len(CHANNELS)), np.float32), time=t,
+    return Walking(windows=np.zeros((n, 30, len(CHANNELS)), np.float32), time=t,
                       run=np.concatenate([np.full(len(p[0]), p[2]) for p in parts]),
                       subject=np.concatenate([np.full(len(p[0]), p[2]) for p in parts]),
                       true_phase=np.concatenate([p[1] for p in parts]),
@@ -114,7 +127,7 @@ def scripted_controller(walking):
 @pytest.fixture(scope="module")
 def scripted_result():
     walking = scripted_walking()
-    return walking, cr.measure(scripted_controller(walking), walking)
+    return walking, measure(scripted_controller(walking), walking)
 
 
 def test_implied_step_length_and_lift_follow_a_scripted_command(scripted_result):
@@ -175,17 +188,17 @@ def test_reference_strides_ignore_jitter_at_the_wrap():
     noisy = phase.copy()
     noisy[np.flatnonzero(np.isclose(t, 2.05))] = 99.0  # one window falls back over the wrap
     for p in (phase, noisy):
-        np.testing.assert_allclose(cr.reference_strides(t, p), [2.0, 4.0], atol=1e-9)
+        np.testing.assert_allclose(reference_strides(t, p), [2.0, 4.0], atol=1e-9)
 
 
 def test_sweeps_cover_the_command_ranges():
     from jexo.names import COMMAND_RANGES, PHASE_ADVANCE_RANGE
 
-    for kind in cr.SWEEPS:
-        values = cr.sweep_values(kind)
+    for kind in SWEEPS:
+        values = sweep_values(kind)
         low, high = PHASE_ADVANCE_RANGE if kind == "phase_advance" else COMMAND_RANGES[kind]
         assert values[0] == low and values[-1] == high and values == sorted(values)
-        assert all(v in values for v in cr.CHANGE_PAIRS[kind])
+        assert all(v in values for v in CHANGE_PAIRS[kind])
 
 
 def _toy_dataset():
@@ -217,15 +230,15 @@ def _toy_dataset():
 
 def test_level_walking_keeps_slow_level_runs():
     data = _toy_dataset()
-    walking = cr.level_walking(data, {"S01": (0.41, 0.43)}, max_windows_per_subject=None)
+    walking = level_walking(data, {"S01": (0.41, 0.43)}, max_windows_per_subject=None)
     assert len(walking) == 100 + 80  # the slow level trial only, both stretches
     assert walking.run.max() == 1 and walking.segment_lengths == "logs"
     assert np.all(walking.thigh == 0.41) and np.all(np.diff(walking.time[walking.run == 0]) > 0)
-    capped = cr.level_walking(data, None, max_windows_per_subject=120, min_run_windows=10)
+    capped = level_walking(data, None, max_windows_per_subject=120, min_run_windows=10)
     assert len(capped) == 120 and capped.segment_lengths == "x2_default"
     assert set(np.bincount(capped.run)) == {60}  # an equal share of each run
     with pytest.raises(ValueError, match="no level walking"):
-        cr.level_walking(data, max_speed_m_s=0.1)
+        level_walking(data, max_speed_m_s=0.1)
 
 
 def test_controller_reference_is_the_controller_step():
@@ -239,9 +252,9 @@ def test_controller_reference_is_the_controller_step():
     meta = ArtefactMeta(fem=SMALL_FEM, cpm=SMALL_CPM, members=2)
     walking = scripted_walking(lengths=((0.4, 0.42),), seconds=0.35)
     windows = np.random.default_rng(0).normal(size=walking.windows.shape).astype(np.float32)
-    walking = cr.Walking(**{**walking.__dict__, "windows": windows})
-    reference = cr.controller_reference(params, meta, walking, n_samples=16, seed=4, chunk=4)
-    command = cr.command_for("step_length", 0.3)._replace(
+    walking = Walking(**{**walking.__dict__, "windows": windows})
+    reference = controller_reference(params, meta, walking, n_samples=16, seed=4, chunk=4)
+    command = command_for("step_length", 0.3)._replace(
         phase_advance=np.float32(5.0))
     theta, dtheta, phase = reference(command)
     cfg = StepConfig(n_samples=16, fem=SMALL_FEM, cpm=SMALL_CPM)
@@ -394,9 +407,9 @@ def small_model():
 
 
 def test_small_trained_cpm_answers_each_command_with_the_right_sign(small_model):
-    result = cr.command_response(small_model, scripted_dataset(2, seed=1), source="cpm",
-                                 sweeps=("step_length", "step_clearance", "step_velocity"),
-                                 max_windows_per_subject=300)
+    result = command_response(small_model, scripted_dataset(2, seed=1), source="cpm",
+                              sweeps=("step_length", "step_clearance", "step_velocity"),
+                              max_windows_per_subject=300)
     sl, cl, sv = result["step_length"], result["step_clearance"], result["step_velocity"]
     assert sl["hip_rom_change_deg"] > 0 and sl["implied_step_length_change_m"] > 0.05
     assert cl["knee_rom_change_deg"] > 0 and cl["implied_foot_lift_change_m"] > 0.005
@@ -405,25 +418,25 @@ def test_small_trained_cpm_answers_each_command_with_the_right_sign(small_model)
 
 def test_evaluate_reports_the_command_response(small_model, tmp_path):
     from jexo.demo.report import command_response_section
-    from jexo.train.evaluate import evaluate
+    from jexo.evaluate import evaluate
 
     held_out = scripted_dataset(2, seed=1)
     result = evaluate(small_model, held_out, n_samples=8, max_windows=100, plots=tmp_path,
                       command_response=True, command_samples=8, command_windows=100)
     response = result["command_response"]
     assert {"fem_mae", "cpm_r2", "calibration"} <= set(result)  # the existing keys stay
-    assert set(cr.SWEEPS) | {"self_selected", "logged", "goals", "settings"} <= set(response)
-    for kind in cr.SWEEPS:
+    assert set(SWEEPS) | {"self_selected", "logged", "goals", "settings"} <= set(response)
+    for kind in SWEEPS:
         sweep = response[kind]
         assert len(sweep["values"]) == len(sweep["hip_rom_deg"]) == len(sweep["strides"])
-        assert {cr.change_key(q) for q in cr.QUANTITIES} <= set(sweep)
-    assert set(response["goals"]) == set(cr.GOALS)
+        assert {change_key(q) for q in QUANTITIES} <= set(sweep)
+    assert set(response["goals"]) == set(GOALS)
     assert response["settings"]["segment_lengths"] == "x2_default"
     # The measurement on the logged angles finds the subjects' own step lengths.
     logged = response["logged"]
     assert logged["implied_step_length_m"] == pytest.approx(logged["labels_step_length_m"],
                                                             abs=0.01)
-    assert (tmp_path / cr.PLOT_FILE).stat().st_size > 10_000
+    assert (tmp_path / COMMAND_RESPONSE_FILE).stat().st_size > 10_000
     section = "\n".join(command_response_section(response))
     assert "step length 0.18 → 0.34 m" in section and "goals met" in section
 
@@ -438,5 +451,5 @@ def test_segment_lengths_come_from_the_sidecars(tmp_path):
     (tmp_path / "c.json").write_text("not json")
     from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
 
-    assert cr.segment_lengths_from_logs(tmp_path) == {
+    assert segment_lengths_from_logs(tmp_path) == {
         "S01": (0.41, 0.43), "S02": (THIGH_LENGTH_M, SHANK_LENGTH_M)}

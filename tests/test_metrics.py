@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from jexo.train import metrics
+from jexo.evaluate import metrics
 
 
 def test_mae_per_column_by_hand():

@@ -354,9 +354,9 @@ def toy_dataset(n_subjects=5, seconds=12.0, seed=0):
 
 def test_tiny_train_save_evaluate_end_to_end(tmp_path):
     from jexo.cli import main
+    from jexo.evaluate import evaluate, format_table
     from jexo.models.artefact import load_artefact, save_artefact
     from jexo.train.config import preset
-    from jexo.train.evaluate import evaluate, format_table
     from jexo.train.fit import train_controller
 
     data = toy_dataset()
@@ -376,8 +376,8 @@ def test_tiny_train_save_evaluate_end_to_end(tmp_path):
     sigma_max = np.asarray(params.sigma_max)
     assert sigma_max.shape == (8,) and np.all(sigma_max > 0)
     # The calibrated FEM Gaussian holds ~95 % of the validation features in 2 sigma.
+    from jexo.evaluate import predict_feature_gaussian
     from jexo.propagate.step import StepConfig
-    from jexo.train.evaluate import predict_feature_gaussian
     assert np.all(np.asarray(params.feature_sigma_scale) > 0)
     assert np.all(np.asarray(params.output_sigma_scale) > 0)
     val_rows = data.subject_rows(val)

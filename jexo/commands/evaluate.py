@@ -1,5 +1,5 @@
 """``jexo evaluate --model RUN_DIR --data DIR``: metrics on held-out subjects vs the paper, and
-the command response (each therapist override swept over its range, jexo.train.command_response).
+the command response (each therapist override swept over its range, jexo.evaluate.sweep).
 """
 
 from __future__ import annotations
@@ -37,14 +37,18 @@ def run(args) -> int:
     from pathlib import Path
 
     from jexo.data.dataset import load_dataset
-    from jexo.train import command_response as cr
-    from jexo.train.evaluate import evaluate, format_table
+    from jexo.evaluate import (
+        evaluate,
+        format_command_response_table,
+        format_table,
+        segment_lengths_from_logs,
+    )
 
     dataset = load_dataset(args.data)
     sweep = not args.no_command_response
     result = evaluate(args.model, dataset, n_samples=args.samples, max_windows=args.max_windows,
                       seed=args.seed, plots=args.plots, command_response=sweep,
-                      segment_lengths=cr.segment_lengths_from_logs(args.data) if sweep else None,
+                      segment_lengths=segment_lengths_from_logs(args.data) if sweep else None,
                       command_samples=args.command_samples, command_windows=args.command_windows,
                       command_source=args.command_source,
                       progress=_progress if sweep else None)
@@ -57,7 +61,8 @@ def run(args) -> int:
     if response is not None:
         print("\ncommand response (same override on both legs, level walking <= "
               f"{response.get('settings', {}).get('max_speed_m_s', 0.7)} m/s):")
-        print(response["skipped"] if "skipped" in response else cr.format_table(response))
+        print(response["skipped"] if "skipped" in response
+              else format_command_response_table(response))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
         print(f"wrote {args.json}")

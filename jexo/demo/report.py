@@ -105,7 +105,7 @@ def write_report(out: Path, train: dict, eval_summary: dict, loop_summary: dict)
 
 
 def command_response_section(response: dict | None) -> list[str]:
-    """Markdown lines: how the reference answers each override (jexo.train.command_response)."""
+    """Markdown lines: how the reference answers each override (jexo.evaluate.sweep)."""
     if not response:
         return []
     lines = ["", "## Command response (external subjects, level walking, same override on "

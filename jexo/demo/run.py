@@ -108,8 +108,7 @@ def _train(stage_dir: Path, data: Path, config: DemoConfig) -> dict:
 def _evaluate(stage_dir: Path, run_dir: Path, cohort: Path, train: dict,
               config: DemoConfig) -> dict:
     from jexo.data.dataset import load_dataset
-    from jexo.train.command_response import segment_lengths_from_logs
-    from jexo.train.evaluate import evaluate
+    from jexo.evaluate import evaluate, segment_lengths_from_logs
 
     results = {}
     validation = load_dataset(cohort / "train")

@@ -1,7 +1,7 @@
-"""jexo.train: vmapped ensemble training with per-net early stopping, and evaluation.
+"""jexo.train: vmapped ensemble training with per-net early stopping.
 
 ``train_controller(dataset, preset("cpu"))`` -> ``(ControllerParams, ArtefactMeta, report)``;
-``evaluate(run_dir, dataset)`` -> metrics with stable keys (see :mod:`jexo.train.evaluate`).
+evaluation of the result is :mod:`jexo.evaluate`.
 The generic piece, :func:`make_ensemble_trainer`, trains any stacked (member, head) ensemble
 of single-example heads on per-member sample subsets in one jitted step.
 """
@@ -15,8 +15,6 @@ from jexo.train.config import preset as preset
 from jexo.train.ensemble_trainer import EnsembleTrainer as EnsembleTrainer
 from jexo.train.ensemble_trainer import EnsembleTrainState as EnsembleTrainState
 from jexo.train.ensemble_trainer import make_ensemble_trainer as make_ensemble_trainer
-from jexo.train.evaluate import evaluate as evaluate
-from jexo.train.evaluate import format_table as format_table
 from jexo.train.fit import train_controller as train_controller
 from jexo.train.subsets import member_sample_mask as member_sample_mask
 from jexo.train.subsets import member_subjects as member_subjects
@@ -29,8 +27,6 @@ __all__ = [
     "EnsembleTrainer",
     "OptimConfig",
     "TrainConfig",
-    "evaluate",
-    "format_table",
     "interpolate_pairs",
     "make_ensemble_trainer",
     "member_sample_mask",

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from jexo.train.metrics import SIGMA_FLOOR
+from jexo.evaluate.metrics import SIGMA_FLOOR
 
 TWO_SIGMA = 2.0
 TWO_SIGMA_COVERAGE = math.erf(TWO_SIGMA / math.sqrt(2.0))  # 0.9545 for a normal

@@ -30,6 +30,7 @@ import optax
 
 from jexo.data.dataset import Dataset
 from jexo.errors import JexoError
+from jexo.evaluate.predict import predict, predict_feature_gaussian
 from jexo.models.artefact import ArtefactMeta, ControllerParams
 from jexo.models.cpm import cpm_apply, cpm_l2_penalty
 from jexo.models.ensemble import cpm_ensemble_init, fem_ensemble_init
@@ -43,7 +44,6 @@ from jexo.train.augment import TRUNK, interpolate_pairs, warp_pairs
 from jexo.train.calibration import fit_sigma_scale
 from jexo.train.config import OptimConfig, TrainConfig
 from jexo.train.ensemble_trainer import make_ensemble_trainer
-from jexo.train.evaluate import predict, predict_feature_gaussian
 from jexo.train.subsets import member_sample_mask, member_subjects, split_subjects
 from jexo.x2_constants import D_S, K_S
 

@@ -1,5 +1,5 @@
-"""Evaluation plots (matplotlib, Agg): features over time (like the paper's Fig. 3) and
-joint trajectories over the gait cycle, predicted vs true."""
+"""Evaluation plots (matplotlib, Agg): features over time (like the paper's Fig. 3), joint
+trajectories over the gait cycle, predicted vs true, and the command response."""
 
 from __future__ import annotations
 
@@ -8,11 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from jexo.data.dataset import Dataset
+from jexo.evaluate.metrics import phase_percent
+from jexo.evaluate.sweep import PHASE_ADVANCE
 from jexo.names import FEATURES, JOINTS, TRIAL_CONDITIONS
-from jexo.train.metrics import phase_percent
 
 SHOWN_FEATURES = ("step_height_l", "step_length_l", "step_clearance_l", "step_velocity_l")
 SECONDS_PER_CONDITION = 20.0  # of one trial per condition in the time plot
+COMMAND_RESPONSE_FILE = "command_response.png"
 
 
 def _pyplot():
@@ -91,6 +93,41 @@ def plot_joints_over_cycle(pred: dict, data: Dataset, out_dir: Path, bins: int =
     fig.suptitle("Joint angles over the gait cycle: true (solid) vs controller mean (dashed)")
     fig.tight_layout()
     path = out_dir / "joints_over_cycle.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_command_response(result: dict, path: str | Path) -> Path:
+    """Commanded vs implied (step length, foot lift) and ROM / RMS velocity per sweep."""
+    plt = _pyplot()
+    panels = [("step_length", "implied_step_length_m", "implied step length [m]", True),
+              ("step_clearance", "implied_foot_lift_m", "implied foot lift [m]", True),
+              ("step_length", ("hip_rom_deg", "knee_rom_deg"), "reference ROM [deg]", False),
+              ("step_clearance", ("hip_rom_deg", "knee_rom_deg"), "reference ROM [deg]", False),
+              ("step_velocity", ("hip_rms_velocity_rad_s", "knee_rms_velocity_rad_s"),
+               "RMS reference velocity [rad/s]", False),
+              (PHASE_ADVANCE, "hip_lead_pct", "hip reference lead [% cycle]", True)]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    for ax, (kind, keys, ylabel, identity) in zip(axes.ravel(), panels, strict=True):
+        if kind not in result:
+            ax.set_visible(False)
+            continue
+        s = result[kind]
+        x = np.asarray(s["values"])
+        for key in (keys,) if isinstance(keys, str) else keys:
+            ax.plot(x, s[key], "o-", label=key.split("_")[0] if not identity else "reference")
+        if identity:
+            ax.plot(x, x, "k--", lw=1, label="commanded")
+        ax.set_xlabel(f"commanded {kind.replace('_', ' ')} [{s['unit']}]")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Command response on held-out subjects (level walking, same override on both "
+                 "legs)")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

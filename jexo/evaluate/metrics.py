@@ -1,6 +1,6 @@
 """Error and calibration metrics, numpy in and out (evaluation runs on the host).
 
-Conventions (used by :mod:`jexo.train.evaluate` and its JSON keys):
+Conventions (used by :mod:`jexo.evaluate` and its JSON keys):
 - MAE in the data's physical units (metres, m/s, radians).
 - Gait-phase error in % of the gait cycle, circular: the angle between predicted and true
   (cos, sin) phase vectors, so 99 % vs 1 % is a 2 % error.
@@ -26,7 +26,7 @@ def mean_absolute_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 def phase_percent(cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
     """Gait phase in [0, 100) from its polar form (cos 2 pi gp / 100, sin 2 pi gp / 100)."""
-    return np.mod(np.arctan2(sin, cos) * 100.0 / (2.0 * np.pi), 100.0)
+    return np.mod(np.degrees(np.arctan2(sin, cos)) / 3.6, 100.0)
 
 
 def phase_error_percent(pred_cos: np.ndarray, pred_sin: np.ndarray, true_cos: np.ndarray,

@@ -1,0 +1,62 @@
+"""Plain-text tables of an evaluation: accuracy beside the paper, and the command response."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from jexo.evaluate.accuracy import STEP_FEATURES
+from jexo.evaluate.sweep import SWEEPS
+from jexo.names import SIDES
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A plain-text table of the headline numbers beside the paper's."""
+    lines = [f"{'metric':<34}{'jexo':>12}{'paper':>12}  unit"]
+    for f in STEP_FEATURES:
+        unit, scale = ("cm/s", 100.0) if "velocity" in f else ("cm", 100.0)
+        lines.append(f"{'FEM MAE ' + f:<34}{result['fem_mae'][f] * scale:>12.2f}"
+                     f"{result['paper']['fem_mae'][f] * scale:>12.2f}  {unit}")
+    for s in SIDES:
+        lines.append(f"{'phase error ' + s:<34}{result['phase_error_pct'][s]:>12.2f}"
+                     f"{'-':>12}  % cycle")
+    lines.append(f"{'CPM R2 overall (true features)':<34}{result['cpm_r2']['overall']:>12.3f}"
+                 f"{result['paper']['cpm_r2']['overall']:>12.2f}")
+    lines.append(f"{'controller R2 overall (windows)':<34}"
+                 f"{result['controller_r2']['overall']:>12.3f}{'-':>12}")
+    for part in ("fem", "cpm"):
+        cal = result["calibration"][part]
+        for name in ("coverage_1sigma", "coverage_2sigma", "nll"):
+            ideal = {"coverage_1sigma": "0.683", "coverage_2sigma": "0.954", "nll": "-"}[name]
+            lines.append(f"{part.upper() + ' ' + name:<34}{cal[name]:>12.3f}{ideal:>12}"
+                         f"  {'(ideal)' if ideal != '-' else ''}")
+    return "\n".join(lines)
+
+
+def format_command_response_table(result: dict) -> str:
+    """Plain-text command-response table: each sweep's change and tracking, goals."""
+    lines = [f"{'override':<28}{'hip ROM':>10}{'knee ROM':>10}{'hip RMS v':>11}"
+             f"{'knee RMS v':>11}{'step len':>10}{'foot lift':>10}",
+             f"{'(change from -> to)':<28}{'[deg]':>10}{'[deg]':>10}{'[rad/s]':>11}"
+             f"{'[rad/s]':>11}{'[cm]':>10}{'[cm]':>10}"]
+    for kind in SWEEPS:
+        if kind not in result:
+            continue
+        s = result[kind]
+        label = f"{kind} {s['change_from']:g}->{s['change_to']:g} {s['unit']}"
+        lines.append(f"{label:<28}{s['hip_rom_change_deg']:>+10.1f}"
+                     f"{s['knee_rom_change_deg']:>+10.1f}"
+                     f"{s['hip_rms_velocity_change_rad_s']:>+11.2f}"
+                     f"{s['knee_rms_velocity_change_rad_s']:>+11.2f}"
+                     f"{100 * s['implied_step_length_change_m']:>+10.1f}"
+                     f"{100 * s['implied_foot_lift_change_m']:>+10.1f}")
+    for kind in SWEEPS:
+        if kind in result and "tracks" in result[kind]:
+            s = result[kind]
+            lo, hi = s["tracking_range"]
+            lines.append(f"{kind}: {s['tracks']} vs command over {lo:g}-{hi:g}: slope "
+                         f"{s['tracking_slope']:.2f}, max error {s['tracking_max_error']:.3g}; "
+                         f"monotonic {s['monotonic']}")
+    for name, g in result.get("goals", {}).items():
+        lines.append(f"goal {name}: {g['value']:.3g} (target {g['target']}) "
+                     f"{'met' if g['met'] else 'MISSED'}")
+    return "\n".join(lines)

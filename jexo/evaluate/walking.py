@@ -1,0 +1,113 @@
+"""The held-out level walking a command-response sweep runs on, and the subjects' legs."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from jexo.data.dataset import Dataset
+from jexo.evaluate.metrics import phase_percent
+from jexo.names import CHANNELS, FEATURES, SIDES, TRIAL_CONDITIONS, WINDOW_STEP
+from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
+
+TRUNK = CHANNELS.index("trunk")
+
+
+@dataclass(frozen=True)
+class Walking:
+    """The held-out level walking a sweep runs on; rows are windows in time order per run."""
+
+    windows: np.ndarray  # (n, 30, C) physical
+    time: np.ndarray  # (n,) s, window's last sample
+    run: np.ndarray  # (n,) contiguous stretch of windows (one trial, no gaps)
+    subject: np.ndarray  # (n,) index into subjects
+    true_phase: np.ndarray  # (n, 2) the subject's gait phase [0, 100), legs l, r
+    kinematics: np.ndarray  # (n, 8) the logged joint angles and velocities (OUTPUTS order)
+    labels: np.ndarray  # (n, 12) the subject's own features (FEATURES order)
+    trunk: np.ndarray  # (n,) rad, logged trunk pitch at the window's last sample
+    thigh: np.ndarray  # (n,) m
+    shank: np.ndarray  # (n,) m
+    subjects: tuple[str, ...]
+    segment_lengths: str  # where the segment lengths came from ("logs" or "x2_default")
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+
+def segment_lengths_from_logs(directory: str | Path) -> dict[str, tuple[float, float]]:
+    """Subject id -> (thigh, shank) [m] from the JSON sidecars of the logs in ``directory``."""
+    lengths = {}
+    for sidecar in sorted(Path(directory).rglob("*.json")):
+        try:
+            meta = json.loads(sidecar.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(meta, dict) and "subject_id" in meta:
+            lengths[str(meta["subject_id"])] = (
+                float(meta.get("thigh_length_m", THIGH_LENGTH_M)),
+                float(meta.get("shank_length_m", SHANK_LENGTH_M)))
+    return lengths
+
+
+def level_walking(dataset: Dataset, segment_lengths: dict | None = None, *,
+                  max_speed_m_s: float = 0.7, max_windows_per_subject: int | None = 1200,
+                  min_run_windows: int = 160) -> Walking:
+    """The level-walking windows at most ``max_speed_m_s`` fast, as contiguous runs.
+
+    The walking speed of a window is ``v_l + v_r`` (each leg's step velocity is its step
+    length over the stride time; the body travels both steps per stride), from its labels.
+    Per subject, every run contributes its first windows (at least ``min_run_windows``,
+    an equal share of ``max_windows_per_subject`` otherwise), so slow and faster walking
+    both enter.
+    """
+    v = [FEATURES.index(f"step_velocity_{s}") for s in SIDES]
+    speed = dataset.features[:, v].sum(axis=1)
+    chosen = (dataset.condition == TRIAL_CONDITIONS.index("level")) & (speed <= max_speed_m_s)
+    rows = np.flatnonzero(chosen)
+    if len(rows) == 0:
+        raise ValueError(f"no level walking at <= {max_speed_m_s} m/s in the data: the "
+                         f"command response needs some")
+    rows = rows[np.lexsort((dataset.time[rows], dataset.trial[rows]))]
+    gap = np.diff(dataset.time[rows]) > 1.5 * WINDOW_STEP / 100.0
+    new_run = np.r_[True, gap | (np.diff(dataset.trial[rows]) != 0)]
+    run = np.cumsum(new_run) - 1
+    keep = []
+    for s in np.unique(dataset.subject[rows]):
+        runs = np.unique(run[dataset.subject[rows] == s])
+        share = len(rows) if max_windows_per_subject is None else max(
+            min_run_windows, max_windows_per_subject // len(runs))
+        if max_windows_per_subject is not None and len(runs) * share > max_windows_per_subject:
+            # More runs than the cap holds: runs spread evenly over the subject's trials.
+            fit = max(1, max_windows_per_subject // share)
+            runs = runs[np.unique(np.linspace(0, len(runs) - 1, fit).round().astype(int))]
+        taken = 0
+        for r in runs:
+            idx = np.flatnonzero(run == r)[:share]
+            if max_windows_per_subject is not None:
+                idx = idx[:max(0, max_windows_per_subject - taken)]
+            keep.append(idx)
+            taken += len(idx)
+    keep = np.sort(np.concatenate(keep))
+    rows, run = rows[keep], run[keep]
+    phases = []
+    for s in SIDES:
+        c, n = FEATURES.index(f"phase_cos_{s}"), FEATURES.index(f"phase_sin_{s}")
+        phases.append(phase_percent(dataset.features[rows, c], dataset.features[rows, n]))
+    names = [dataset.subjects[i] for i in dataset.subject[rows]]
+    known = segment_lengths or {}
+    thigh = np.array([known.get(n, (THIGH_LENGTH_M, SHANK_LENGTH_M))[0] for n in names])
+    shank = np.array([known.get(n, (THIGH_LENGTH_M, SHANK_LENGTH_M))[1] for n in names])
+    source = "logs" if names and all(n in known for n in names) else "x2_default"
+    subjects, subject = np.unique(np.asarray(names), return_inverse=True)
+    return Walking(windows=dataset.windows[rows], time=dataset.time[rows].astype(np.float64),
+                   run=np.unique(run, return_inverse=True)[1], subject=subject,
+                   true_phase=np.stack(phases, axis=1),
+                   kinematics=dataset.kinematics[rows].astype(np.float64),
+                   labels=dataset.features[rows].astype(np.float64),
+                   trunk=dataset.windows[rows, -1, TRUNK].astype(np.float64),
+                   thigh=thigh, shank=shank,
+                   subjects=tuple(str(s) for s in subjects), segment_lengths=source)
+
