@@ -111,8 +111,8 @@ class Stepper:
         self.record = record
         self.pushed = pushed
         config = realtime.config
-        self._lower, self._upper = config.lower, config.upper
-        self._max_gap_s = config.max_gap_s
+        self._lower, self._upper = config.window.lower, config.window.upper
+        self._max_gap_s = config.window.max_gap_s
         self._step_period_s = config.step_every / names.SENSOR_RATE_HZ
         self._generation = 0
         self._first = True  # the stream's first sample (its dt is 0 by definition)
