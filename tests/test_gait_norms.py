@@ -15,12 +15,12 @@ import pytest
 
 from jexo.data.synthetic.normative import GROUPS, load_groups
 from jexo.data.synthetic.speed_realism import group_report, speed_for, walk_metrics
-from jexo.data.synthetic.subjects import sample_subjects
+from jexo.data.synthetic.subjects import sample_cohort, sample_subjects
 
 
 @pytest.fixture(scope="module")
 def report():
-    return group_report(sample_subjects(9, 17), seed=2)  # the default cohort size
+    return group_report(sample_cohort(9, 17), seed=2)  # the default cohort (every size)
 
 
 @pytest.mark.parametrize("group", GROUPS)

@@ -22,7 +22,12 @@ from jexo.data.synthetic.generate import (
 )
 from jexo.data.synthetic.intent import intended_gait, true_strides
 from jexo.data.synthetic.sensors import EXO_MASS_KG, GRAVITY
-from jexo.data.synthetic.subjects import make_subject, sample_subjects
+from jexo.data.synthetic.subjects import (
+    make_subject,
+    sample_cohort,
+    sample_subjects,
+    step_length_ratio,
+)
 from jexo.data.synthetic.terrain import LEVEL, Segment, ramp, stairs
 
 REFERENCE = Path("/work/shared/data/locomujoco_walk_1p35ms_100hz.csv")
@@ -202,6 +207,26 @@ def test_same_seed_same_bytes_other_seed_other_files(tmp_path):
     assert trial.meta["subject_id"] == "S01" and trial.meta["controller_condition"] == "assist"
 
 
+def test_default_cohort_spans_every_user():
+    """Stratified: 9 subjects span 1.50-1.95 m and the styles' tails; every 4th walks with a
+    hemiparetic step-length ratio in 1.08-1.40 (Patterson et al.), the others symmetric."""
+    subjects = sample_cohort(9, 0)
+    heights = np.sort([s.height_m for s in subjects])
+    # One subject in each ninth of the range (a random draw leaves gaps and clusters).
+    assert np.array_equal(np.floor((heights - 1.50) / 0.05).astype(int), np.arange(9))
+    swing = [s.swing_scale for s in subjects]
+    assert min(swing) < 1.0 - 1.5 * 0.08 and max(swing) > 1.0 + 1.5 * 0.08
+    length = [s.step_length_scale for s in subjects]
+    assert min(length) < 1.0 - 1.5 * 0.06 and max(length) > 1.0 + 1.5 * 0.06
+    # Patterson's ratio from the plan's own rule (left step x (1 + a/2), right x (1 - a/2)).
+    ratios = [(1 + abs(s.asymmetry) / 2) / (1 - abs(s.asymmetry) / 2) for s in subjects]
+    assert ratios == pytest.approx([step_length_ratio(s) for s in subjects])
+    assert all(1.08 <= ratios[i] <= 1.40 for i in (3, 7))
+    assert all(r < 1.07 for i, r in enumerate(ratios) if i not in (3, 7))
+    assert [s.id for s in sample_cohort(9, 0)] == [s.id for s in subjects]
+    assert sample_cohort(9, 1)[0].height_m != subjects[0].height_m
+
+
 def test_cohort_matches_the_paper():
     subjects = sample_subjects(400, 0)
     heights = np.array([s.height_m for s in subjects])
@@ -257,5 +282,21 @@ def test_cohort_protocol_gives_sane_descent_labels_and_every_condition(tmp_path)
     for side in names.SIDES:
         h, l, v = (down[:, names.FEATURES.index(f"step_{k}_{side}")]
                    for k in ("height", "length", "velocity"))
-        assert h.max() < 0.03 and h.min() > -0.2 and np.mean(h < -0.1) > 0.4
+        # Risers up to 20 cm (instructed stairs) and the landing FK's ~1.5 cm.
+        assert h.max() < 0.03 and h.min() > -0.215 and np.mean(h < -0.1) > 0.4
         assert l.min() > 0.2 and v.min() > 0.0 and v.max() < 0.7
+
+
+def test_hemiparetic_walker_logs_the_requested_step_length_ratio(tmp_path):
+    """The pipeline's own landings of a generated hemiparetic walker give Patterson's ratio
+    (mean long / mean short step) that the subject was drawn with."""
+    from jexo.data.synthetic.subjects import asymmetry_for_ratio
+
+    subject = make_subject("P", 1.62, asymmetry=asymmetry_for_ratio(1.3), variability=0.01)
+    spec = TrialSpec("level", "level", (Segment(30.0, LEVEL, 0.6),), speed_m_s=0.6)
+    cols, meta, _ = generate_trial(subject, spec, "transparent", np.random.default_rng(3))
+    strides = process_trial(read_trial(write_trial(tmp_path / "p.csv", cols, meta))).strides
+    mean = {leg: np.mean([s.step_length_m for s in strides if s.leg == leg and s.start_s > 3])
+            for leg in ("l", "r")}
+    assert max(mean.values()) / min(mean.values()) == pytest.approx(1.3, abs=0.04)
+    assert mean["l"] > mean["r"]  # a positive asymmetry lengthens the left step

@@ -26,7 +26,7 @@ from jexo.data.log import write_trial
 from jexo.data.synthetic.instructed import instructed_protocol
 from jexo.data.synthetic.intent import gait_events, simulate
 from jexo.data.synthetic.sensors import SensorConfig, log_columns, sample_times
-from jexo.data.synthetic.subjects import Subject, sample_subjects
+from jexo.data.synthetic.subjects import Subject, sample_cohort, sample_subjects
 from jexo.data.synthetic.terrain import (
     LEVEL,
     RAMP_INCLINES_DEG,
@@ -136,6 +136,9 @@ def generate_cohort(out_dir: str | Path, n_subjects: int = 9, seed: int = 0,
                     instructed_minutes: float | None = None) -> list[Path]:
     """Write ``n_subjects`` x ``conditions`` x protocol trials under ``out_dir/<subject>/``.
 
+    The subjects span every size and gait (:func:`~jexo.data.synthetic.subjects.sample_cohort`:
+    1.50-1.95 m, the styles' tails, every 4th subject hemiparetic).
+
     ``minutes`` of self-selected walking per subject and ``instructed_minutes`` of
     instructed walking (:mod:`~jexo.data.synthetic.instructed`; default
     :data:`INSTRUCTED_FRACTION` x ``minutes``, 0 for none), each shared between the
@@ -155,7 +158,7 @@ def generate_cohort(out_dir: str | Path, n_subjects: int = 9, seed: int = 0,
     instructed_s = 60.0 * instructed_minutes / len(conditions)
     jobs = [(Path(out_dir), subject, (seed, s, names.CONTROLLER_CONDITIONS.index(c)), c, seconds,
              instructed_s)
-            for s, subject in enumerate(sample_subjects(n_subjects, seed)) for c in conditions]
+            for s, subject in enumerate(sample_cohort(n_subjects, seed)) for c in conditions]
     paths: list[Path] = []
     if workers <= 1:
         results = map(_generate_block, jobs)

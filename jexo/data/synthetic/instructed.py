@@ -85,6 +85,12 @@ _PHI3 = 1.2207440846057596  # root of x^4 = x + 1: Roberts' R3 sequence in 3-D
 R3_STEPS = np.array([1 / _PHI3, 1 / _PHI3**2, 1 / _PHI3**3])
 
 
+def max_belt_speed(subject: Subject) -> float:
+    """The fastest belt [m/s] the subject can walk: the longest step at the quickest stride."""
+    longest = min(COMMAND_RANGES["step_length"][1], MAX_STEP_LENGTH_HEIGHTS * subject.height_m)
+    return longest * 2.0 * STRIDE_OVER_STEPS / STRIDE_TIME_RANGE_S[0]
+
+
 def step_length_range(subject: Subject, speed_m_s: float) -> tuple[float, float]:
     """The landing step lengths [m] a subject can walk at ``speed_m_s`` (see module doc)."""
     stride_over_step = 2.0 * STRIDE_OVER_STEPS
@@ -142,6 +148,7 @@ def _treadmill_trial(subject, rng, name, incline_deg, duration_s) -> TrialSpec:
     """Belt walking (level or inclined): a self-selected start, then instructions."""
     terrain = ramp(incline_deg) if incline_deg else LEVEL
     lo_u, hi_u = RAMP_SPEED_RANGE_M_S if incline_deg else BELT_SPEED_RANGE_M_S
+    hi_u = min(hi_u, max_belt_speed(subject))  # a 1.50 m user cannot step 1.7 m/s
     state = {"speed": _log_uniform(rng, lo_u, hi_u), "length": None, "lift": None,
              "told": None, "k": 0, "offset": rng.uniform(size=3)}
     segments: list[Segment] = []
