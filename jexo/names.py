@@ -67,7 +67,10 @@ CHANNELS = (
     "foot_dx",
     "foot_dz",
 )
-OPTIONAL_CHANNELS = ("load_share_l",)
+OPTIONAL_CHANNELS = ("load_share_l", "thigh_length", "shank_length")
+# The segment lengths the X2 is fitted with [m], constant over a log (its sidecar): the
+# default preset's FEM sees them beside CHANNELS (jexo.train.config).
+SEGMENT_CHANNELS = ("thigh_length", "shank_length")
 WINDOW_LENGTH = 30  # samples, 300 ms at 100 Hz (paper Sec. II-B)
 WINDOW_STEP = 5  # samples, 50 ms (paper Sec. II-B)
 SAMPLE_RATE_HZ = 100.0  # paper Sec. II-B

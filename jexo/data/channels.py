@@ -35,6 +35,11 @@ def compute_channels(columns: dict, thigh_length: float = THIGH_LENGTH_M,
         derived["foot_dx"], derived["foot_dz"] = relative_foot_position(
             columns["hip_l"], columns["knee_l"], columns["hip_r"], columns["knee_r"],
             columns["trunk"], thigh_length, shank_length)
+    # The wearer's segment lengths (the X2's fitting, the log's sidecar) as constant channels:
+    # the FEM then knows the size of the leg it estimates steps for.
+    for name, length in (("thigh_length", thigh_length), ("shank_length", shank_length)):
+        if name in channels:
+            derived[name] = xp.zeros_like(columns["hip_l"]) + length
     if "load_share_l" in channels:
         total = columns["fsr_l"] + columns["fsr_r"]
         loaded = total > 1e-9
