@@ -151,6 +151,22 @@ class Therapist:
             self.errors.append(repr(err))
 
 
+def machine() -> dict:
+    """CPU model, the instruction-set extensions that matter for XLA, cores."""
+    info = {"cpus": os.cpu_count(), "platform": sys.platform}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        model = next((line.split(":", 1)[1].strip() for line in text.splitlines()
+                      if line.startswith("model name")), None)
+        flags = next((line.split(":", 1)[1].split() for line in text.splitlines()
+                      if line.startswith("flags")), [])
+        info |= {"cpu_model": model,
+                 "isa": [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if f in flags]}
+    except OSError:
+        pass
+    return info
+
+
 def loadavg() -> float:
     try:
         return float(Path("/proc/loadavg").read_text().split()[0])
@@ -171,6 +187,7 @@ def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float,
     rtt_ms = np.full(n_total, np.nan)
     age_ms = np.full(n_total, np.nan)  # reply arrival - sample due
     status = np.full(n_total, -1, np.int16)
+    last_step = -1
     lost = 0
     started = time.monotonic()
     next_progress = started + 30
@@ -190,7 +207,9 @@ def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float,
                 lost += 1
                 continue
             arrived = time.monotonic()
-            step_ms[n] = reference.step_latency_s * 1e3
+            if reference.step_index != last_step:  # each step once: the first reply with it
+                step_ms[n] = reference.step_latency_s * 1e3
+                last_step = reference.step_index
             rtt_ms[n] = client.round_trip_s * 1e3
             age_ms[n] = (arrived - due) * 1e3
             status[n] = reference.status
@@ -231,7 +250,7 @@ def plot(report: dict, client: dict, out: Path) -> list[Path]:
 
     deadline = client["deadline_ms"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for ax, key, title in ((axes[0], "step_ms", "controller push (ingest + step)"),
+    for ax, key, title in ((axes[0], "step_ms", "step (sample arrival -> result)"),
                            (axes[1], "rtt_ms", "client round trip")):
         values = client[key][np.isfinite(client[key])]
         bins = np.logspace(np.log10(max(values.min(), 1e-3)), np.log10(values.max() * 1.1), 80)
@@ -256,10 +275,15 @@ def plot(report: dict, client: dict, out: Path) -> list[Path]:
     series = report["per_second"]
     fig, ax = plt.subplots(figsize=(12, 3.5))
     t = np.arange(len(series["step_max_ms"]))
-    ax.plot(t, series["step_max_ms"], lw=0.8, label="push, max per second")
-    ax.plot(t, series["step_p99_ms"], lw=0.8, label="push, p99 per second")
-    ax.plot(t, series["step_p50_ms"], lw=0.8, label="push, median per second")
-    ax.plot(t, series["rtt_max_ms"], lw=0.8, alpha=0.6, label="round trip, max per second")
+    ax.plot(t, series["step_max_ms"], lw=0.8, label="step, max per second")
+    ax.plot(t, series["step_p50_ms"], lw=0.8, label="step, median per second")
+    ax.plot(t, series["rtt_max_ms"], lw=0.8, alpha=0.8, label="round trip, max per second")
+    ax.plot(t, series["rtt_p50_ms"], lw=0.8, alpha=0.8, label="round trip, median per second")
+    from datetime import datetime
+
+    for stall in report["stalls"]:  # the server's stalls, at their wall-clock time
+        at = datetime.fromisoformat(stall["time_utc"]).timestamp() - report["started_unix_s"]
+        ax.axvline(at, color="#999999", lw=0.5, ls="--")
     ax.axhline(deadline, color="#c9412f", lw=0.8, label="deadline")
     ax.set_yscale("log")
     ax.set_xlabel("s")
@@ -292,6 +316,8 @@ def main() -> int:
                         help="seconds excluded from the client statistics (first steps)")
     parser.add_argument("--step-every", type=int, default=7,
                         help="passed to jexo serve: run the step every K-th sample (default 7)")
+    parser.add_argument("--mode", choices=("mc", "sigma"), default="mc",
+                        help="passed to jexo serve: Monte-Carlo or sigma-point propagation")
     parser.add_argument("--deadline-ms", type=float, default=None,
                         help="passed to jexo serve (default: K sensor periods)")
     parser.add_argument("--out", default=None,
@@ -325,6 +351,7 @@ def main() -> int:
                "--ui-port", str(ui_port), "--step-every", str(args.step_every),
                "--token-file", str(token_file), "--sessions", str(out / "sessions"),
                "--label", "soak"]
+    command += ["--mode", args.mode]
     if args.deadline_ms is not None:
         command += ["--deadline-ms", str(args.deadline_ms)]
     if args.no_record:
@@ -353,6 +380,7 @@ def main() -> int:
         print(f"soak: {args.seconds:.0f} s at {args.rate:.0f} Hz, step every "
               f"{args.step_every}, deadline {deadline_s * 1e3:.1f} ms, load {loadavg():.2f}",
               flush=True)
+        started_unix_s = time.time() + args.warmup  # the measured part starts after warm-up
         client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup,
                         deadline_s)
         server = wait_for_health(health_url, process)
@@ -363,9 +391,12 @@ def main() -> int:
             therapist.thread.join(timeout=5)
         process.terminate()
         process.wait(timeout=60)
-    from jexo.names import status_name
+    from jexo.names import STATUS_CODES, status_name
 
     codes, counts = np.unique(client["status"][client["status"] >= 0], return_counts=True)
+    watch = server["watch"]
+    measured_replies = int(np.sum(client["status"] >= 0))
+    late_replies = int(np.sum(client["status"] == STATUS_CODES["late"]))
     measured = int(np.isfinite(client["step_ms"]).sum())
     misses_client = int(np.sum(client["rtt_ms"] > client["deadline_ms"]))
     whole = server["whole_run"]
@@ -402,13 +433,27 @@ def main() -> int:
             "frames": therapist.frames, "changes": therapist.changes,
             "errors": therapist.errors},
         "loadavg": load_samples, "loadavg_end": loadavg(),
+        "load_1min": {"mean": float(np.mean([v for _, v in load_samples])),
+                      "max": float(np.max([v for _, v in load_samples]))},
+        "started_unix_s": started_unix_s,
         "server_exit_code": process.returncode,
-        "machine": {"cpus": os.cpu_count(), "platform": sys.platform},
+        "machine": machine(),
+        "mode": args.mode,
+        "late_replies": late_replies,
+        "late_fraction": late_replies / max(measured_replies, 1),
+        "compilations_after_warm_up": watch["compilations_after_warm_up"],
+        "traces_after_warm_up": watch["traces_after_warm_up"],
+        "gc": watch["gc"],
+        "stalls_total": watch["stalls_total"],
+        "stall_thresholds_ms": watch["stall_thresholds_ms"],
+        "stalls": watch["stalls"],
+        "step_thread": server["step_thread"],
         "per_second": {"step_max_ms": per_second(client["step_ms"], args.rate, np.max),
                        "step_p50_ms": per_second(client["step_ms"], args.rate, np.median),
                        "step_p99_ms": per_second(client["step_ms"], args.rate,
                                                  lambda x: np.percentile(x, 99)),
-                       "rtt_max_ms": per_second(client["rtt_ms"], args.rate, np.max)},
+                       "rtt_max_ms": per_second(client["rtt_ms"], args.rate, np.max),
+                       "rtt_p50_ms": per_second(client["rtt_ms"], args.rate, np.median)},
     }
     try:
         import jax
@@ -423,7 +468,7 @@ def main() -> int:
     dm = report["deadline_misses"]
     print(f"{args.seconds:.0f} s at {args.rate:.0f} Hz: {client['samples']} samples, "
           f"{client['lost_replies']} replies lost")
-    print(f"push (ingest + step)  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  p99.9 "
+    print(f"step (arrival->result) p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  p99.9 "
           f"{s['p999']:.3f}  max {s['max']:.3f} ms")
     print(f"client round trip     p50 {r['p50']:.3f}  p99 {r['p99']:.3f}  p99.9 "
           f"{r['p999']:.3f}  max {r['max']:.3f} ms")
@@ -440,6 +485,12 @@ def main() -> int:
     if therapist is not None:
         print(f"page: {therapist.frames} frames, {therapist.changes} changes, errors "
               f"{therapist.errors or 'none'}")
+    print(f"late replies {late_replies} of {measured_replies} "
+          f"({100 * report['late_fraction']:.3f} %); compilations after warm-up "
+          f"{report['compilations_after_warm_up']} (traces {report['traces_after_warm_up']}); "
+          f"gc collections {watch['gc']['collections_after_warm_up']}, max pause "
+          f"{watch['gc']['max_pause_ms_after_warm_up']:.2f} ms; stalls "
+          f"{watch['stalls_total']}; step thread {server['step_thread']}")
     print(f"statuses {report['statuses']}; recording {server['recording']}; load at end "
           f"{report['loadavg_end']:.2f}; server exit code {process.returncode}")
     print(f"wrote {json_path}, {', '.join(str(f) for f in figures)}")

@@ -129,9 +129,16 @@ def run(args) -> int:
             server.stop()
             raise
     # jexo's own log (therapist changes, page events) at INFO, set up only once serving.
+    # Formatted and written by a thread of its own: a log call only queues its record.
+    import logging.handlers
+    import queue
+
     handler = logging.StreamHandler()
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
-    logging.getLogger("jexo").addHandler(handler)
+    records: queue.SimpleQueue = queue.SimpleQueue()
+    writer = logging.handlers.QueueListener(records, handler)
+    writer.start()
+    logging.getLogger("jexo").addHandler(logging.handlers.QueueHandler(records))
     logging.getLogger("jexo").setLevel(logging.INFO)
     logging.getLogger("jexo").propagate = False  # libraries may configure the root logger
     # A thread that wants the GIL (the UDP loop, after its step) waits at most this long
@@ -141,4 +148,7 @@ def run(args) -> int:
     gc.freeze()  # the model and jax's objects: out of every later full collection's scan
     print(server.announce(), flush=True)  # the terminal only: the URL carries the token
     print(f"page token: {token_source}", flush=True)
-    return server.run()
+    try:
+        return server.run()
+    finally:
+        writer.stop()  # writes what is queued

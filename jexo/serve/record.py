@@ -198,6 +198,8 @@ class SessionRecorder:
         self.samples_written = 0
         self.samples_left_out = 0
         self.overflow = 0
+        self.flush_max_s = 0.0
+        self.flushed = None  # called with (seconds, rows) after each flush (stall context)
         self._segment = -1
         self._samples: _AppendFile | None = None
         self._last_sample_time = math.nan
@@ -244,7 +246,7 @@ class SessionRecorder:
     def stats(self) -> dict:
         return {"directory": str(self.directory), "rows": self.rows_written,
                 "queued": len(self._rows), "overflow": self.overflow,
-                "segments": self._segment + 1}
+                "segments": self._segment + 1, "flush_max_ms": self.flush_max_s * 1e3}
 
     # --- the writer thread -----------------------------------------------------------------
     def _run(self) -> None:
@@ -270,6 +272,7 @@ class SessionRecorder:
         self._last_sample_time = math.nan
 
     def _flush(self) -> None:
+        started = time.perf_counter()
         rows = [self._rows.popleft() for _ in range(len(self._rows))]
         if not rows:
             return
@@ -301,6 +304,10 @@ class SessionRecorder:
         self._stream.write_bytes(b"".join(stream))
         self._stream.sync()
         self.rows_written += len(rows)
+        seconds = time.perf_counter() - started
+        self.flush_max_s = max(self.flush_max_s, seconds)
+        if self.flushed is not None:
+            self.flushed(seconds, len(rows))
 
     def _write_samples(self, lines: list[str]) -> None:
         if lines:

@@ -28,6 +28,7 @@ from jexo.serve.metrics import SENSOR_PERIOD_S, Metrics
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Session
 from jexo.serve.udp import UdpServer, is_loopback
+from jexo.serve.watch import Watch
 from jexo.serve.web import create_app
 
 logger = logging.getLogger("jexo.serve")
@@ -107,8 +108,12 @@ class JexoServer:
         # Count deadline misses against the loop's own deadline, where it has one.
         self.metrics = Metrics(deadline_s=getattr(realtime, "deadline_s", SENSOR_PERIOD_S))
         self.ramp = ramp or CommandRamp()
+        # Stalls: a server path over 1 ms (the round trip's budget), a push over its deadline.
+        self.watch = Watch(push_s=self.metrics.deadline_s)
+        self.session.listeners.append(lambda entry: self.watch.note("session", entry["action"]))
         self.udp = UdpServer(realtime, self.session, self.metrics, host, port, peer=peer,
-                             ramp=self.ramp, realtime_priority=realtime_priority)
+                             ramp=self.ramp, realtime_priority=realtime_priority,
+                             watch=self.watch)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -138,12 +143,19 @@ class JexoServer:
         self.recorder = recorder
         self.udp.recorder = recorder
         self.session.listeners.append(recorder.change)
+        recorder.flushed = lambda seconds, rows: self.watch.note(
+            "recorder_flush", f"{rows} rows", seconds)
 
     def _health_extra(self) -> dict:
+        stepper = self.udp.stepper
+        body = {"watch": self.watch.snapshot(),
+                "step_thread": {"backlog": stepper.backlog, "skipped_steps": stepper.skipped_steps,
+                                "errors": stepper.errors, "hold_ms": stepper.hold_s * 1e3}}
         if self.recorder is None:
-            return {"recording": None}
+            return {**body, "recording": None}
         stats = self.recorder.stats()
-        return {"recording": {k: stats[k] for k in ("rows", "queued", "overflow", "segments")}}
+        return {**body, "recording": {k: stats[k] for k in ("rows", "queued", "overflow",
+                                                            "segments", "flush_max_ms")}}
 
     @property
     def url(self) -> str:
@@ -171,6 +183,7 @@ class JexoServer:
 
     def start(self) -> None:
         """Start the UDP loop and the page in background threads (tests, embedding)."""
+        self.watch.warmed_up()
         self.udp.start()
         self._web_thread = threading.Thread(target=self._serve_web, name="jexo-web",
                                             daemon=True)
@@ -184,6 +197,7 @@ class JexoServer:
             self._web_thread.join(timeout=5)
         self.udp.stop()
         self._ui_socket.close()
+        self.watch.close()
         if self.recorder is not None:
             self.recorder.close()
 
@@ -196,6 +210,7 @@ class JexoServer:
 
         previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
+            self.watch.warmed_up()
             self.udp.start()
             self._serve_web()
         finally:

@@ -104,12 +104,14 @@ class Stepper:
             (:data:`jexo.serve.record.STREAM_COLUMNS`), or None.
         pushed: called on the step thread with ``(latency_s, stepped)`` per processed
             sample (the server's metrics), or None.
+        watch: a :class:`jexo.serve.watch.Watch` told of each push over its threshold.
     """
 
-    def __init__(self, realtime: RealtimeController, record=None, pushed=None):
+    def __init__(self, realtime: RealtimeController, record=None, pushed=None, watch=None):
         self.realtime = realtime
         self.record = record
         self.pushed = pushed
+        self.watch = watch
         config = realtime.config
         self._lower, self._upper = config.window.lower, config.window.upper
         self._max_gap_s = config.window.max_gap_s
@@ -179,6 +181,11 @@ class Stepper:
                              sample_time_s, values, dt, command, command_fields, reply))
         return reply
 
+    @property
+    def backlog(self) -> int:
+        """Samples submitted and not yet processed."""
+        return self.submitted - self.processed
+
     def wait_idle(self, timeout_s: float = 10.0) -> bool:
         """Wait until every submitted sample is processed (tests, shutdown)."""
         deadline = time.monotonic() + timeout_s
@@ -244,6 +251,10 @@ class Stepper:
                 status == "late")
         if self.pushed is not None:
             self.pushed(latency, stepped)
+        if self.watch is not None and latency > self.watch.push_s:
+            self.watch.stall("push", latency, {"seq": item.seq, "stepped": stepped,
+                                               "step_skipped": not step,
+                                               "step_queue": self.backlog})
         if self.record is not None:
             code = STATUS_CODES.get(status, STATUS_CODES["other"])
             self.record((item.wall_time, item.seq, int(item.restart), item.sample_time_s,

@@ -39,6 +39,7 @@ from jexo.serve.protocol import ProtocolError, pack_reference_values, unpack_sen
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Published, Session
 from jexo.serve.stepper import N_OUTPUTS, Stepper
+from jexo.serve.watch import Watch
 
 logger = logging.getLogger("jexo.serve")
 
@@ -117,14 +118,17 @@ class UdpServer:
                  host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
                  peer: str | None = None,
                  ramp: CommandRamp | None = None, recorder=None,
-                 realtime_priority: int | None = None):
+                 realtime_priority: int | None = None, watch: Watch | None = None):
         if peer is None and not is_loopback(host):
             raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
                               f"of the exoskeleton's computer (--peer HOST[:PORT])")
         self.realtime, self.session, self.metrics = realtime, session, metrics
         self.peer = PeerFilter(peer)
         self.ramp = ramp or CommandRamp()
-        self.stepper = Stepper(realtime, pushed=metrics.pushed)
+        self._own_watch = watch is None
+        self.watch = watch or Watch()
+        self.stepper = Stepper(realtime, pushed=metrics.pushed, watch=self.watch)
+        self._marks = (0, 0.0, 0.0, 0.0)  # seq, then perf_counter after check, ramp, submit
         self.recorder = recorder
         if realtime_priority is not None and not 1 <= realtime_priority <= 99:
             raise ConfigError(f"realtime priority must be 1..99 (SCHED_FIFO), got "
@@ -163,11 +167,14 @@ class UdpServer:
                 self.stepper.restart()
             # The driver owns the sensor clock: one dt for the ramp and the loop.
             dt = self.stepper.clock.advance(message.sample_time_s)
+            checked = time.perf_counter()
             command = self.ramp.tick(self.session.target, self.stepper.self_selected,
                                      dt if dt > 0 else 0.0)
+            ramped = time.perf_counter()
             reply = self.stepper.submit(message.seq, restart, message.sample_time_s,
                                         message.values, dt, command, self.ramp.record_fields,
                                         received)
+            self._marks = (message.seq, checked, ramped, time.perf_counter())
             status, step_index, latency, values = reply
         except Exception:  # the loop must survive anything; the exo goes transparent
             logger.exception("server failed on sample seq %d", message.seq)
@@ -202,9 +209,22 @@ class UdpServer:
                     # sendto call is measured on its own.
                     sending = time.perf_counter()
                     self.socket.sendto(reply, sender)
-                    self.metrics.sent(sending - received, time.perf_counter() - sending)
+                    sent = time.perf_counter()
+                    self.metrics.sent(sending - received, sent - sending)
+                    if sent - received > self.watch.server_path_s:
+                        self._stalled(received, sending, sent)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
+
+    def _stalled(self, received: float, sending: float, sent: float) -> None:
+        """Keep a slow reply with where its time went (ms per phase)."""
+        seq, checked, ramped, submitted = self._marks
+        phases = {"receive_to_checked": checked - received, "ramp": ramped - checked,
+                  "submit": submitted - ramped, "pack_and_publish": sending - submitted,
+                  "sendto": sent - sending}
+        self.watch.stall("server_path", sending - received, {
+            "seq": seq, "phases_ms": {k: round(v * 1e3, 4) for k, v in phases.items()},
+            "step_queue": self.stepper.backlog})
 
     def _raise_priority(self) -> None:
         """SCHED_FIFO for this thread only (Linux): other processes no longer pre-empt the
@@ -241,3 +261,5 @@ class UdpServer:
         self.stepper.wait_idle(timeout_s=5)
         self.stepper.stop()
         self.socket.close()
+        if self._own_watch:
+            self.watch.close()

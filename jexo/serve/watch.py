@@ -1,0 +1,155 @@
+"""What can stall the server, watched: JIT compilations, garbage collections, slow replies.
+
+- **Compilations**: jax reports every trace and every XLA compilation through
+  :mod:`jax.monitoring` (``/jax/core/compile/jaxpr_trace_duration``,
+  ``/jax/core/compile/backend_compile_duration``); after the warm-up a serving loop should
+  see none (a new argument type, a weak type or a new shape would each cost a compilation,
+  seconds on a small CPU).
+- **Garbage collections**: :data:`gc.callbacks` times each collection by generation.
+- **Stalls**: a reply whose server path, or a push whose latency, passes its threshold is
+  kept (the last :data:`MAX_STALLS`) with its wall-clock time, what the server was doing
+  (the phase of the datagram it was in, the step thread's queue) and the events of the
+  second before it (collections, compilations, therapist changes, recorder flushes).
+
+The counters are plain integers written by the thread the event happens on; ``/health``
+reads them (``Watch.snapshot``).
+"""
+
+from __future__ import annotations
+
+import collections
+import gc
+import threading
+import time
+from datetime import UTC, datetime
+
+import jax
+
+TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+MAX_STALLS = 100
+MAX_EVENTS = 512
+CONTEXT_S = 1.0  # events this long before a stall are kept with it
+MIN_GC_EVENT_S = 2e-4  # shorter collections are counted, not listed as events
+
+
+def _utc(unix_s: float) -> str:
+    return datetime.fromtimestamp(unix_s, UTC).isoformat(timespec="milliseconds")
+
+
+class Watch:
+    """Counts compilations and collections, keeps recent events and stalls.
+
+    Args:
+        server_path_s: a reply whose server path (receive -> sendto) is longer is a stall.
+        push_s: a push (arrival -> result) longer than this is a stall (the deadline).
+    """
+
+    def __init__(self, server_path_s: float = 1e-3, push_s: float = 3e-3):
+        self.server_path_s, self.push_s = server_path_s, push_s
+        self.traces = 0
+        self.compilations = 0
+        self.compile_s = 0.0
+        self.last_compilation: dict | None = None
+        self.collections = [0, 0, 0]
+        self.gc_pause_s = [0.0, 0.0, 0.0]
+        self.gc_max_pause_s = 0.0
+        self._warm = {"traces": 0, "compilations": 0, "collections": [0, 0, 0],
+                      "pause_s": [0.0, 0.0, 0.0]}
+        self.warm_since: float | None = None
+        self._events: collections.deque = collections.deque(maxlen=MAX_EVENTS)
+        self.stalls: collections.deque = collections.deque(maxlen=MAX_STALLS)
+        self.stall_count = 0
+        self._gc_started = 0.0
+        self._lock = threading.Lock()  # stalls and events: appended from several threads
+        jax.monitoring.register_event_duration_secs_listener(self._on_jax_duration)
+        gc.callbacks.append(self._on_gc)
+
+    def close(self) -> None:
+        """Stop listening (a second server in one process registers its own)."""
+        jax.monitoring.unregister_event_duration_listener(self._on_jax_duration)
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+    def warmed_up(self) -> None:
+        """From now on, compilations and collections count as after the warm-up."""
+        self._warm = {"traces": self.traces, "compilations": self.compilations,
+                      "collections": list(self.collections),
+                      "pause_s": list(self.gc_pause_s)}
+        self.gc_max_pause_s = 0.0  # the warm-up's own gc.collect() is not serving
+        self.warm_since = time.time()
+
+    @property
+    def compilations_after_warm_up(self) -> int:
+        return self.compilations - self._warm["compilations"]
+
+    @property
+    def traces_after_warm_up(self) -> int:
+        return self.traces - self._warm["traces"]
+
+    # --- event sources -----------------------------------------------------------------
+    def _on_jax_duration(self, event: str, duration: float, **kwargs) -> None:
+        if event == TRACE_EVENT:
+            self.traces += 1
+            self.note("trace", kwargs.get("fun_name", "?"), duration)
+        elif event == COMPILE_EVENT:
+            self.compilations += 1
+            self.compile_s += duration
+            self.last_compilation = {"time_utc": _utc(time.time()),
+                                     "function": kwargs.get("fun_name", "?"),
+                                     "seconds": duration,
+                                     "thread": threading.current_thread().name}
+            self.note("compilation", kwargs.get("fun_name", "?"), duration)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc_started = time.perf_counter()
+            return
+        pause = time.perf_counter() - self._gc_started
+        generation = info.get("generation", 0)
+        self.collections[generation] += 1
+        self.gc_pause_s[generation] += pause
+        self.gc_max_pause_s = max(self.gc_max_pause_s, pause)
+        if pause >= MIN_GC_EVENT_S:
+            self.note("gc", f"generation {generation}, {info.get('collected', 0)} collected",
+                      pause)
+
+    def note(self, kind: str, detail: str, duration_s: float = 0.0) -> None:
+        """Keep one event (a therapist change, a recorder flush, ...) for stall context."""
+        self._events.append((time.perf_counter(), time.time(), kind, detail, duration_s))
+
+    # --- stalls ----------------------------------------------------------------------------
+    def stall(self, what: str, seconds: float, doing: dict) -> None:
+        """Keep one stall: ``what`` (server_path, push), how long, what the server was doing."""
+        now = time.perf_counter()
+        with self._lock:
+            recent = [{"ago_ms": round((now - t) * 1e3, 3), "kind": kind, "detail": detail,
+                       "ms": round(duration * 1e3, 3)}
+                      for t, _, kind, detail, duration in list(self._events)
+                      if now - t <= CONTEXT_S + seconds]
+            self.stall_count += 1
+            self.stalls.append({"time_utc": _utc(time.time()), "what": what,
+                                "ms": seconds * 1e3, "doing": doing, "recent_events": recent})
+
+    def snapshot(self) -> dict:
+        """The counters, the stalls and the latest compilation (the /health body's part)."""
+        warm = self._warm
+        with self._lock:
+            stalls = list(self.stalls)
+        return {
+            "warmed_up_utc": None if self.warm_since is None else _utc(self.warm_since),
+            "compilations_after_warm_up": self.compilations_after_warm_up,
+            "traces_after_warm_up": self.traces_after_warm_up,
+            "compilations_total": self.compilations,
+            "last_compilation": self.last_compilation,
+            "gc": {"collections_after_warm_up": [c - w for c, w in zip(
+                       self.collections, warm["collections"], strict=True)],
+                   "pause_ms_after_warm_up": [(s - w) * 1e3 for s, w in zip(
+                       self.gc_pause_s, warm["pause_s"], strict=True)],
+                   "max_pause_ms_after_warm_up": self.gc_max_pause_s * 1e3,
+                   "frozen_objects": gc.get_freeze_count()},
+            "stall_thresholds_ms": {"server_path": self.server_path_s * 1e3,
+                                    "push": self.push_s * 1e3},
+            "stalls_total": self.stall_count,
+            "stalls": stalls,
+        }
