@@ -20,6 +20,7 @@ from jexo.evaluate.goals import GOALS
 from jexo.evaluate.plots import COMMAND_RESPONSE_FILE
 from jexo.evaluate.reference import controller_reference
 from jexo.evaluate.response import QUANTITIES, reference_strides
+from jexo.evaluate.subjects import segment_lengths_from_logs
 from jexo.evaluate.sweep import (
     CHANGE_PAIRS,
     SWEEPS,
@@ -29,7 +30,7 @@ from jexo.evaluate.sweep import (
     measure,
     sweep_values,
 )
-from jexo.evaluate.walking import Walking, level_walking, segment_lengths_from_logs
+from jexo.evaluate.walking import Walking, level_walking
 from jexo.names import CHANNELS, FEATURES, TRIAL_CONDITIONS
 
 DT = 0.05  # window spacing [s]

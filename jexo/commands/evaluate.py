@@ -29,6 +29,9 @@ def add_arguments(parser) -> None:
                              "alone on the subjects' own features (the CPM's share)")
     parser.add_argument("--command-samples", type=int, default=32,
                         help="Monte-Carlo samples per step in the sweeps (default 32)")
+    parser.add_argument("--per-subject", action="store_true",
+                        help="also each subject alone: MAE, bias and 2-sigma coverage beside "
+                             "its height and step-length ratio (JSON key per_subject)")
 
 
 def run(args) -> int:
@@ -40,23 +43,33 @@ def run(args) -> int:
     from jexo.evaluate import (
         evaluate,
         format_command_response_table,
+        format_per_subject_table,
         format_table,
-        segment_lengths_from_logs,
+        subjects_from_logs,
     )
 
     dataset = load_dataset(args.data)
     sweep = not args.no_command_response
+    subjects = subjects_from_logs(args.data)
     result = evaluate(args.model, dataset, n_samples=args.samples, max_windows=args.max_windows,
                       seed=args.seed, plots=args.plots, command_response=sweep,
-                      segment_lengths=segment_lengths_from_logs(args.data) if sweep else None,
+                      segment_lengths={name: (s.thigh_length_m, s.shank_length_m)
+                                       for name, s in subjects.items()} if sweep else None,
                       command_samples=args.command_samples, command_windows=args.command_windows,
-                      command_source=args.command_source,
-                      progress=_progress if sweep else None)
+                      command_source=args.command_source, per_subject=args.per_subject,
+                      subjects=subjects, progress=_progress if sweep else None)
     if sweep:
         print(file=sys.stderr)
     print(f"{result['data']['windows_evaluated']} of {result['data']['windows']} windows, "
           f"subjects {', '.join(result['data']['subjects'])}")
+    excluded = result["data"].get("calibration_excluded")
+    if excluded is not None:
+        print(f"left out {excluded['windows_excluded']} windows of user {excluded['user']}: "
+              f"the controller was calibrated on them ({', '.join(excluded['logs'])})")
     print(format_table(result))
+    if "per_subject" in result:
+        print("\nper subject (FEM, mean of both legs):")
+        print(format_per_subject_table(result["per_subject"]))
     response = result.get("command_response")
     if response is not None:
         print("\ncommand response (same override on both legs, level walking <= "

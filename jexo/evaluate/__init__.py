@@ -10,6 +10,8 @@ override (keys: docs/evaluation.md). One module per job:
 - ``walking``: the held-out level walking a sweep runs on; ``reference``: a trained
   controller as ``reference_fn(command)``; ``response``: what one reference does to the
   gait; ``sweep``: every override swept, the measurement; ``goals``: what it should reach;
+- ``subjects``: the sidecars' facts per subject; ``per_subject``: accuracy per subject;
+  ``holdout``: a calibrated controller's calibration windows are never test data;
 - ``tables`` / ``plots``: text and figures; ``run``: :func:`evaluate`, all of it.
 """
 
@@ -23,24 +25,29 @@ from jexo.evaluate.predict import predict as predict
 from jexo.evaluate.predict import predict_feature_gaussian as predict_feature_gaussian
 from jexo.evaluate.reference import controller_reference as controller_reference
 from jexo.evaluate.run import evaluate as evaluate
+from jexo.evaluate.subjects import Subject as Subject
+from jexo.evaluate.subjects import segment_lengths_from_logs as segment_lengths_from_logs
+from jexo.evaluate.subjects import subjects_from_logs as subjects_from_logs
 from jexo.evaluate.sweep import command_response as command_response
 from jexo.evaluate.sweep import measure as measure
 from jexo.evaluate.tables import format_command_response_table as format_command_response_table
+from jexo.evaluate.tables import format_per_subject_table as format_per_subject_table
 from jexo.evaluate.tables import format_table as format_table
 from jexo.evaluate.walking import Walking as Walking
 from jexo.evaluate.walking import level_walking as level_walking
-from jexo.evaluate.walking import segment_lengths_from_logs as segment_lengths_from_logs
 
 __all__ = [
     "GOALS",
     "PAPER",
     "STEP_FEATURES",
+    "Subject",
     "Walking",
     "command_response",
     "controller_reference",
     "evaluate",
     "evaluation_step_config",
     "format_command_response_table",
+    "format_per_subject_table",
     "format_table",
     "level_walking",
     "measure",
@@ -48,5 +55,6 @@ __all__ = [
     "predict",
     "predict_feature_gaussian",
     "segment_lengths_from_logs",
+    "subjects_from_logs",
     "summarize",
 ]

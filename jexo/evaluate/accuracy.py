@@ -16,6 +16,7 @@ from jexo.models.artefact import ControllerParams
 from jexo.names import FEATURES, OUTPUTS, SIDES, TRIAL_CONDITIONS
 
 STEP_FEATURES = tuple(f for f in FEATURES if not f.startswith("phase_"))
+STEP_KINDS = tuple(dict.fromkeys(f.rsplit("_", 1)[0] for f in STEP_FEATURES))  # step_height...
 # Paper Sec. III, validation users: FEM MAE [m, m/s] per feature kind and the CPM's R².
 PAPER = {
     "fem_mae": {"step_height": 0.031, "step_length": 0.026, "step_velocity": 0.016,

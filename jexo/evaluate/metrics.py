@@ -24,6 +24,11 @@ def mean_absolute_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.mean(np.abs(np.asarray(pred, np.float64) - np.asarray(true, np.float64)), axis=0)
 
 
+def mean_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Per-column mean signed error (bias, ``pred - true``) over the leading axis."""
+    return np.mean(np.asarray(pred, np.float64) - np.asarray(true, np.float64), axis=0)
+
+
 def phase_percent(cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
     """Gait phase in [0, 100) from its polar form (cos 2 pi gp / 100, sin 2 pi gp / 100)."""
     return np.mod(np.degrees(np.arctan2(sin, cos)) / 3.6, 100.0)

@@ -21,7 +21,17 @@ Keys of the dict :func:`evaluate` returns (dotted = nested; units in brackets):
   ``output_sigma_scale``) against the true kinematics, over the 8 outputs.
   The FEM sigma already includes ``feature_sigma_scale`` (applied in the controller step).
 - ``paper.*``: the paper's figures (Sec. III) in the same units, for comparison.
-- ``data.{windows, windows_evaluated, subjects}``, ``settings.{n_samples, seed}``.
+- ``data.{windows, windows_evaluated, subjects}``, ``settings.{n_samples, seed}``;
+  ``data.calibration_excluded.{user, windows_excluded, logs, minutes}`` for a controller
+  calibrated to a user: the windows of its calibration minutes are never test data
+  (:mod:`jexo.evaluate.holdout`; ``data.windows`` counts what is left).
+- ``per_subject.subjects.<id>`` (only with ``per_subject=True``): ``windows``,
+  ``height_m`` (sidecar; None if unknown), ``step_length_{l,r}_m`` (median labelled step
+  on level ground), ``step_length_ratio`` (longer / shorter), ``fem_mae.<feature>``,
+  ``fem_bias.<feature>`` (mean of predicted - true), ``fem_coverage_2sigma`` (over the 12
+  features) and ``fem_coverage_2sigma_per_feature.<feature>``;
+  ``per_subject.spread.<kind>.{mean, best, worst, worst_over_best}`` of the subjects'
+  MAE (both legs) for each step feature kind (:mod:`jexo.evaluate.per_subject`).
 - ``command_response.*`` (only with ``command_response=True``; ``jexo evaluate`` asks for
   it): how the reference answers each therapist override on the subjects' level walking
   (:mod:`jexo.evaluate.sweep`; every key in docs/evaluation.md), or
@@ -39,22 +49,28 @@ import numpy as np
 from jexo.data.dataset import Dataset
 from jexo.evaluate import plots as plotting
 from jexo.evaluate import sweep
-from jexo.evaluate.accuracy import summarize
+from jexo.evaluate.accuracy import STEP_KINDS, summarize
 from jexo.evaluate.controller import evaluation_step_config, params_and_meta
+from jexo.evaluate.holdout import without_calibration
+from jexo.evaluate.per_subject import per_subject as per_subject_metrics
+from jexo.evaluate.per_subject import spread
 from jexo.evaluate.predict import predict
+from jexo.evaluate.subjects import Subject
 
 
 def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int | None = 4000,
              seed: int = 0, plots: str | Path | None = None, command_response: bool = False,
              segment_lengths: dict | None = None, command_samples: int = 32,
              command_windows: int | None = 1200, command_source: str = "controller",
+             per_subject: bool = False, subjects: dict[str, Subject] | None = None,
              progress=None) -> dict[str, Any]:
     """Metrics of a controller on ``dataset`` (meant: subjects never seen in training).
 
     Args:
         model: a run directory, a ``jexo.load`` controller, ``(params, meta)`` or
             ``ControllerParams``.
-        dataset: windows and labels to evaluate on.
+        dataset: windows and labels to evaluate on (less a calibrated controller's own
+            calibration windows, :mod:`jexo.evaluate.holdout`).
         n_samples: Monte-Carlo samples per window for the full chain.
         max_windows: evaluate a random subset of this many windows (None: all).
         seed: the subset and the Monte-Carlo samples.
@@ -67,9 +83,16 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
         command_windows: level-walking windows per subject stepped per commanded value.
         command_source: ``"controller"`` (the whole step) or ``"cpm"`` (the CPMs alone on the
             subjects' own features).
+        per_subject: also the metrics of each subject (:mod:`jexo.evaluate.per_subject`).
+        subjects: subject id -> sidecar facts for the per-subject table
+            (``jexo.evaluate.subjects_from_logs``).
         progress: called with a line per commanded value.
+
+    Raises:
+        JexoError: every window of ``dataset`` is calibration data of the controller.
     """
     params, meta = params_and_meta(model)
+    dataset, excluded = without_calibration(dataset, getattr(meta, "calibration", None))
     step_cfg = evaluation_step_config(meta, n_samples)
     key_rows, key_mc = jax.random.split(jax.random.key(seed))
     rows = np.arange(len(dataset))
@@ -81,6 +104,13 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
     result = summarize(pred, data, params)
     result["data"] = {"windows": len(dataset), "windows_evaluated": len(data),
                       "subjects": list(dataset.subjects)}
+    if excluded is not None:
+        result["data"]["calibration_excluded"] = excluded
+    if per_subject:
+        by_subject = per_subject_metrics(pred, data, subjects)
+        result["per_subject"] = {"subjects": by_subject,
+                                 "spread": {kind: spread(by_subject, kind)
+                                            for kind in STEP_KINDS}}
     result["settings"] = {"n_samples": n_samples, "seed": seed}
     if plots is not None:
         Path(plots).mkdir(parents=True, exist_ok=True)

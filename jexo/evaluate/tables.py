@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from jexo.evaluate.accuracy import STEP_FEATURES
+from jexo.evaluate.accuracy import STEP_FEATURES, STEP_KINDS
+from jexo.evaluate.per_subject import both_legs
 from jexo.evaluate.sweep import SWEEPS
 from jexo.names import SIDES
 
@@ -59,4 +60,31 @@ def format_command_response_table(result: dict) -> str:
     for name, g in result.get("goals", {}).items():
         lines.append(f"goal {name}: {g['value']:.3g} (target {g['target']}) "
                      f"{'met' if g['met'] else 'MISSED'}")
+    return "\n".join(lines)
+
+
+def format_per_subject_table(per_subject: dict[str, Any]) -> str:
+    """One row per subject: who (height, step ratio) and the FEM's error, bias, coverage.
+
+    MAE and bias are the means of the left and right feature [cm or cm/s]."""
+    short = {"step_height": "stepH", "step_length": "stepL", "step_clearance": "clear",
+             "step_velocity": "veloc"}
+    head = f"{'subject':<10}{'height':>7}{'ratio':>7}{'windows':>8}"
+    unit = f"{'':<10}{'[m]':>7}{'L/S':>7}{'':>8}"
+    for kind in STEP_KINDS:
+        head += f"{short[kind] + ' MAE':>12}{'bias':>7}"
+        unit += f"{'[cm/s]' if kind == 'step_velocity' else '[cm]':>12}{'':>7}"
+    lines = [head + f"{'cov2sig':>8}", unit]
+    for name, r in per_subject["subjects"].items():
+        height = "-" if r["height_m"] is None else f"{r['height_m']:.2f}"
+        line = f"{name:<10}{height:>7}{r['step_length_ratio']:>7.2f}{r['windows']:>8d}"
+        for kind in STEP_KINDS:
+            line += (f"{100 * both_legs(r['fem_mae'], kind):>12.2f}"
+                     f"{100 * both_legs(r['fem_bias'], kind):>+7.2f}")
+        lines.append(line + f"{r['fem_coverage_2sigma']:>8.3f}")
+    for kind in ("step_length", "step_velocity"):
+        s = per_subject["spread"][kind]
+        lines.append(f"{kind} MAE over subjects: mean {100 * s['mean']:.2f}, best "
+                     f"{100 * s['best']:.2f}, worst {100 * s['worst']:.2f} "
+                     f"(worst / best {s['worst_over_best']:.2f})")
     return "\n".join(lines)

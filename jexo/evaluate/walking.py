@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -35,21 +33,6 @@ class Walking:
 
     def __len__(self) -> int:
         return len(self.time)
-
-
-def segment_lengths_from_logs(directory: str | Path) -> dict[str, tuple[float, float]]:
-    """Subject id -> (thigh, shank) [m] from the JSON sidecars of the logs in ``directory``."""
-    lengths = {}
-    for sidecar in sorted(Path(directory).rglob("*.json")):
-        try:
-            meta = json.loads(sidecar.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(meta, dict) and "subject_id" in meta:
-            lengths[str(meta["subject_id"])] = (
-                float(meta.get("thigh_length_m", THIGH_LENGTH_M)),
-                float(meta.get("shank_length_m", SHANK_LENGTH_M)))
-    return lengths
 
 
 def level_walking(dataset: Dataset, segment_lengths: dict | None = None, *,
