@@ -12,8 +12,8 @@ import sys
 
 from jexo.errors import JexoError
 
-COMMANDS = ("demo", "generate", "inspect", "train", "evaluate", "serve", "replay", "sweep",
-            "bench")
+COMMANDS = ("demo", "generate", "inspect", "train", "calibrate", "evaluate", "serve", "replay",
+            "sweep", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

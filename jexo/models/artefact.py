@@ -113,6 +113,10 @@ class ArtefactMeta:
     provenance: dict[str, Any] = dataclasses.field(default_factory=dict)  # training data
     thigh_length_m: float = THIGH_LENGTH_M  # leg geometry the features were computed with
     shank_length_m: float = SHANK_LENGTH_M
+    # A controller calibrated to one user (jexo.train.calibrate): {"user", "logs", "minutes",
+    # "start_s", "end_s", "spans": [[log, start_s, end_s], ...], "method", ...}; the windows
+    # of those spans are the calibration's, never test data. None: the cohort controller.
+    calibration: dict[str, Any] | None = None
     versions: dict[str, str] = dataclasses.field(default_factory=current_versions)
     created: str = dataclasses.field(default_factory=_now)  # ISO 8601, UTC
     format_version: int = FORMAT_VERSION
@@ -334,13 +338,16 @@ def save_artefact(
 def load_artefact(
     run_dir: str | os.PathLike,
     *,
-    channels: tuple[str, ...] = CHANNELS,
+    channels: tuple[str, ...] | None = CHANNELS,
     features: tuple[str, ...] = FEATURES,
     outputs: tuple[str, ...] = OUTPUTS,
 ) -> tuple[ControllerParams, ArtefactMeta]:
     """Restore ``(params, meta)`` from a run directory (or its ``controller`` directory).
 
-    The stored channel/feature/output names must equal the expected ones given here.
+    The stored channel/feature/output names must equal the expected ones given here;
+    ``channels=None`` accepts :data:`jexo.names.CHANNELS` followed by extra constant
+    channels (segment lengths, stride memory): the caller then builds windows with
+    ``meta.channels``.
     """
     import orbax.checkpoint as ocp
 
@@ -369,6 +376,8 @@ def load_artefact(
         )
     _verify_manifest(version_dir)
     meta = ArtefactMeta.from_json(raw_meta)
+    if channels is None:
+        channels = (*CHANNELS, *meta.channels[len(CHANNELS):])
     _check_names(meta, {"channels": channels, "features": features, "outputs": outputs})
     checkpointer = ocp.StandardCheckpointer()
     try:

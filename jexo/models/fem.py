@@ -120,7 +120,13 @@ def fem_apply(
         if key is None:
             raise ValueError("fem_apply(train=True) needs a PRNG key for the input noise")
         window = window + cfg.noise_std * jax.random.normal(key, window.shape, window.dtype)
+    h = fem_hidden(params, window, cfg)
+    return jnp.tanh(h @ params["out"]["w"] + params["out"]["b"])[0]
+
+
+def fem_hidden(params: FEMParams, window: jax.Array,
+               cfg: FEMConfig = DEFAULT_FEM_CONFIG) -> jax.Array:
+    """One head's dense-layer activations (D,) that its output layer reads (no noise)."""
     h = bilstm(params["lstm1"], window, unroll=cfg.unroll)
     h = bilstm(params["lstm2"], h, unroll=cfg.unroll)
-    h = jax.nn.relu(h.reshape(-1) @ params["dense"]["w"] + params["dense"]["b"])
-    return jnp.tanh(h @ params["out"]["w"] + params["out"]["b"])[0]
+    return jax.nn.relu(h.reshape(-1) @ params["dense"]["w"] + params["dense"]["b"])

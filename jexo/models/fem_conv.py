@@ -72,9 +72,15 @@ def conv_fem_apply(params: ConvFEMParams, window: jax.Array, cfg, *,
         if key is None:
             raise ValueError("conv_fem_apply(train=True) needs a PRNG key for the input noise")
         window = window + cfg.noise_std * jax.random.normal(key, window.shape, window.dtype)
+    h = conv_fem_hidden(params, window, cfg)
+    return jnp.tanh(h @ params["out"]["w"] + params["out"]["b"])
+
+
+def conv_fem_hidden(params: ConvFEMParams, window: jax.Array, cfg) -> jax.Array:
+    """The dense layer's activations (D,) that the output layer reads (no noise): what a
+    per-user calibration refits the output layer on (:mod:`jexo.train.calibrate`)."""
     h = window
     for i, dilation in enumerate(cfg.conv_dilations):
         layer = params[f"conv_{i}"]
         h = jax.nn.relu(dilated_conv(h, layer["w"], layer["b"], dilation))
-    h = jax.nn.relu(h.reshape(-1) @ params["dense"]["w"] + params["dense"]["b"])
-    return jnp.tanh(h @ params["out"]["w"] + params["out"]["b"])
+    return jax.nn.relu(h.reshape(-1) @ params["dense"]["w"] + params["dense"]["b"])
