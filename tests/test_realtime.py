@@ -231,7 +231,8 @@ def test_step_with_self_selected_is_step_and_reports_the_fem_means():
 
 
 def test_realtime_controller_reports_the_self_selected_means():
-    controller = Controller.from_params(random_params())
+    # No look-ahead: then, with no command, the reference's features are the FEM's own.
+    controller = Controller.from_params(random_params(), lookahead_s=0.0)
     realtime = RealtimeController(controller, seed=0, deadline_s=1e9)  # never late here
     t, values = stream(120)
     realtime.command = None

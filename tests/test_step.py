@@ -16,6 +16,7 @@ from jexo.models import ArtefactMeta, CPMConfig, FEMConfig, save_artefact
 from jexo.names import FEATURES
 from jexo.propagate.command import PHASE_COS, PHASE_SIN, Command, neutral_command
 from jexo.propagate.controller import Controller, load
+from jexo.propagate.step import DEFAULT_LOOKAHEAD_S, look_ahead
 
 PARAMS = random_params(0)
 WINDOW = random_window(0)
@@ -32,9 +33,38 @@ def np_reference():
     return np_cpm_outputs(PARAMS, np.random.default_rng(5).normal(mu, sigma, (N_REF, 12)))
 
 
-def np_gaussian(params, window):
+def np_gaussian(params, window, lookahead_s=DEFAULT_LOOKAHEAD_S):
     features = np_fem_features(params, window)
-    return features.mean(0), features.std(0)
+    return np_look_ahead(features.mean(0), features.std(0), lookahead_s)
+
+
+def np_look_ahead(mu, sigma, seconds):
+    """float64: each leg's (cos, sin) rotated by 2 pi seconds / stride time, stride = l / v."""
+    mu, sigma = mu.astype(np.float64).copy(), sigma.astype(np.float64).copy()
+    for s in ("l", "r"):
+        c, n = FEATURES.index(f"phase_cos_{s}"), FEATURES.index(f"phase_sin_{s}")
+        stride = abs(mu[FEATURES.index(f"step_length_{s}")]) / max(
+            abs(mu[FEATURES.index(f"step_velocity_{s}")]), 1e-3)
+        angle = 2 * np.pi * seconds / np.clip(stride, 0.4, 6.0)
+        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        mu[[c, n]] = rot @ mu[[c, n]]
+        sigma[[c, n]] = np.sqrt((rot**2) @ (sigma[[c, n]] ** 2))
+    return mu, sigma
+
+
+def test_look_ahead_advances_the_phase_at_the_features_rate():
+    """l = 0.3 m, v = 0.1 m/s: a 3 s stride, so 0.3 s ahead is 10 % of the cycle."""
+    mu = np.zeros(12, np.float32)
+    for s in ("l", "r"):
+        mu[FEATURES.index(f"step_length_{s}")] = 0.3
+        mu[FEATURES.index(f"step_velocity_{s}")] = 0.1
+    mu[FEATURES.index("phase_cos_l")], mu[FEATURES.index("phase_cos_r")] = 1.0, -1.0
+    ahead, _ = look_ahead(jnp.asarray(mu), jnp.full(12, 0.1), 0.3)
+    for s, start in (("l", 0.0), ("r", 50.0)):
+        c, n = FEATURES.index(f"phase_cos_{s}"), FEATURES.index(f"phase_sin_{s}")
+        phase = np.degrees(np.arctan2(ahead[n], ahead[c])) / 3.6 % 100
+        assert phase == pytest.approx(start + 10.0, abs=1e-3)
+    np.testing.assert_array_equal(look_ahead(jnp.asarray(mu), jnp.ones(12), 0.0)[0], mu)
 
 
 def np_cubature(params, mu, sigma):
@@ -63,9 +93,10 @@ def test_feature_sigma_scale_widens_only_the_feature_std():
     scale = np.linspace(0.5, 3.0, 12).astype(np.float32)
     scaled = Controller.from_params(PARAMS._replace(feature_sigma_scale=scale), n_samples=64)
     ref = scaled.step(WINDOW, None, jax.random.key(0))
-    mu, sigma = np_gaussian(PARAMS, WINDOW)
+    mu, sigma = np_gaussian(PARAMS, WINDOW, lookahead_s=0.0)
+    mu, sigma = np_look_ahead(mu, scale * sigma, DEFAULT_LOOKAHEAD_S)  # scaled, then ahead
     np.testing.assert_allclose(ref.mu_f, mu, atol=2e-5)
-    np.testing.assert_allclose(ref.sigma_f, scale * sigma, atol=5e-5)
+    np.testing.assert_allclose(ref.sigma_f, sigma, atol=5e-5)
 
 
 def test_monte_carlo_step_matches_numpy_within_mc_error():

@@ -136,11 +136,18 @@ def apply_command(mu_f: Array, sigma_f: Array, command: CommandArrays) -> tuple[
         diagonal covariance rotated with the mean.
     """
     mu = jnp.where(command.mask, command.values.astype(mu_f.dtype), mu_f)
-    angle = 2.0 * jnp.pi * command.phase_advance.astype(mu_f.dtype) / 100.0
+    delta = jnp.broadcast_to(command.phase_advance.astype(mu_f.dtype), (len(PHASE_COS),))
+    return rotate_phase(mu, sigma_f, delta)
+
+
+def rotate_phase(mu_f: Array, sigma_f: Array, delta_pct: Array) -> tuple[Array, Array]:
+    """Rotate each leg's phase (cos, sin) by ``2 pi delta / 100`` (``delta_pct`` (2,), % of
+    the cycle, legs in SIDES order), and the diagonal of its covariance with it."""
+    angle = 2.0 * jnp.pi * delta_pct.astype(mu_f.dtype) / 100.0
     c, s = jnp.cos(angle), jnp.sin(angle)
     cos_i, sin_i = jnp.asarray(PHASE_COS), jnp.asarray(PHASE_SIN)
-    pc, ps = mu[cos_i], mu[sin_i]
-    mu = mu.at[cos_i].set(c * pc - s * ps).at[sin_i].set(s * pc + c * ps)
+    pc, ps = mu_f[cos_i], mu_f[sin_i]
+    mu = mu_f.at[cos_i].set(c * pc - s * ps).at[sin_i].set(s * pc + c * ps)
     vc, vs = sigma_f[cos_i] ** 2, sigma_f[sin_i] ** 2
     sigma = sigma_f.at[cos_i].set(jnp.sqrt(c * c * vc + s * s * vs))
     sigma = sigma.at[sin_i].set(jnp.sqrt(s * s * vc + c * c * vs))

@@ -35,12 +35,12 @@ from jax import Array
 from jexo import names
 from jexo.data import window as window_lib
 from jexo.data.window import WindowConfig, WindowState
-from jexo.propagate.command import CommandArrays, apply_command
+from jexo.propagate.command import CommandArrays
 from jexo.propagate.step import (
     DEFAULT_STEP_CONFIG,
     Reference,
     StepConfig,
-    feature_gaussian,
+    commanded_features,
     reference_from_features,
 )
 
@@ -182,8 +182,7 @@ def step_with_self_selected(params, window: Array, command: CommandArrays, key: 
     """:func:`jexo.propagate.step.step` (same arithmetic, same result), and the FEM
     ensemble's feature means before the command (12,): a server ramping an override back to
     the self-selected gait needs them while the override hides them."""
-    raw_mu, raw_sigma = feature_gaussian(params, window, config)
-    mu_f, sigma_f = apply_command(raw_mu, raw_sigma, command)
+    mu_f, sigma_f, raw_mu = commanded_features(params, window, command, config)
     return reference_from_features(params, mu_f, sigma_f, key, config=config), raw_mu
 
 

@@ -2,6 +2,8 @@
 
     window (30, 15) physical --normalise--> FEM ensemble (M x 12 nets) --> (M, 12)
       --denormalise, fit a normal over members--> mu_f, sigma_f (12,) physical
+      --look ahead: each leg's phase advanced to the time the reference will be applied
+        (``lookahead_s`` x the phase rate 100 v / l of the FEM's own step features)-->
       --therapist command (overrides, phase advance)--> mu_f, sigma_f
       --Monte-Carlo N samples (or sigma points) through all M x 8 CPMs in one call-->
       outputs (M, 8, N) physical --pooled normal fit--> mean, std (8,)
@@ -19,20 +21,40 @@ from functools import partial
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 from jax import Array
 
+from jexo.data.events import EventConfig
 from jexo.errors import ConfigError
 from jexo.models import fused
 from jexo.models.artefact import ControllerParams
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig
-from jexo.propagate.command import CommandArrays, apply_command
+from jexo.names import FEATURES, SAMPLE_RATE_HZ, SENSOR_RATE_HZ, SIDES
+from jexo.propagate.command import CommandArrays, apply_command, rotate_phase
 from jexo.propagate.gaussian import fit_normal
 from jexo.propagate.impedance import impedance_gains
 from jexo.propagate.montecarlo import propagate_monte_carlo
 from jexo.propagate.unscented import UnscentedConfig, propagate_unscented
 
 MODES = ("mc", "sigma")
+
+
+def hold_delay_s(sample_period_s: float, step_period_s: float, latency_s: float = 0.0) -> float:
+    """Mean age of a reference while it is applied: the newest sample's mean age (half a
+    sample period: it was taken uniformly within the last one), the compute latency, and
+    half the step period (the reference is held until the next step)."""
+    return 0.5 * sample_period_s + latency_s + 0.5 * step_period_s
+
+
+# The X2 loop's timing: 100 Hz window samples (mean age half a period), a step every 7 of
+# the 333 Hz sensor samples (held 21 ms: mean age half of it), ~2 ms compute.
+STEP_EVERY_SAMPLES = 7
+DEFAULT_LOOKAHEAD_S = hold_delay_s(1.0 / SAMPLE_RATE_HZ, STEP_EVERY_SAMPLES / SENSOR_RATE_HZ,
+                                   0.002)
+MAX_LOOKAHEAD_S = 0.5
+# The stride time from the features (l / v) is trusted within the pipeline's stride range.
+STRIDE_TIME_RANGE_S = (EventConfig.min_stride_s, EventConfig.max_stride_s)
 
 
 class Reference(NamedTuple):
@@ -56,6 +78,12 @@ class StepConfig:
         unscented: sigma-point parameters (``"sigma"`` mode).
         fem, cpm: head configs; only their speed knobs (e.g. ``fem.unroll``) are read,
             every shape comes from the params.
+        lookahead_s: how far after the window's last sample the reference is applied, on
+            average [s]: the newest sample's age, the step's latency and half the interval
+            it is held for (:data:`DEFAULT_LOOKAHEAD_S`: the X2's 100 Hz window, a step every
+            7 sensor samples, 2 ms compute). The step advances each leg's phase by this
+            times the leg's phase rate, so the reference is for the moment it acts rather
+            than for the window's end. 0 gives the paper's reference (at the window's end).
         impl: how the ensembles are evaluated (:data:`jexo.models.fused.IMPLS`):
             ``"reference"`` (plain ``vmap(vmap(head))``), ``"xla"`` (fused GEMMs, any
             backend), ``"kernel"`` (C++ CPU kernels through the XLA FFI) or ``"auto"``
@@ -68,8 +96,12 @@ class StepConfig:
     fem: FEMConfig = DEFAULT_FEM_CONFIG
     cpm: CPMConfig = DEFAULT_CPM_CONFIG
     impl: str = "auto"
+    lookahead_s: float = DEFAULT_LOOKAHEAD_S
 
     def __post_init__(self):
+        if not 0.0 <= float(self.lookahead_s) <= MAX_LOOKAHEAD_S:
+            raise ConfigError(f"lookahead_s must lie in [0, {MAX_LOOKAHEAD_S}] s, got "
+                              f"{self.lookahead_s}")
         if self.impl not in fused.IMPLS:
             raise ConfigError(f"ensemble impl must be one of {fused.IMPLS}, got {self.impl!r}")
         if self.mode not in MODES:
@@ -103,6 +135,34 @@ def cpm_ensemble_physical(params: ControllerParams, features: Array,
     return normalised * scale.half_range[:, None] + scale.center[:, None]
 
 
+def phase_rate_pct_s(mu_f: Array) -> Array:
+    """Each leg's gait-phase rate [% of the cycle / s] (2,) from its step features: the
+    stride time is the step length over the step velocity (the paper's v = l / T)."""
+    length = mu_f[jnp.asarray([FEATURES.index(f"step_length_{s}") for s in SIDES])]
+    velocity = mu_f[jnp.asarray([FEATURES.index(f"step_velocity_{s}") for s in SIDES])]
+    stride = jnp.abs(length) / jnp.maximum(jnp.abs(velocity), 1e-3)
+    return 100.0 / jnp.clip(stride, *STRIDE_TIME_RANGE_S)
+
+
+def look_ahead(mu_f: Array, sigma_f: Array, seconds: float) -> tuple[Array, Array]:
+    """The feature Gaussian ``seconds`` later: each leg's phase advanced at its rate."""
+    if not seconds:
+        return mu_f, sigma_f
+    return rotate_phase(mu_f, sigma_f, seconds * phase_rate_pct_s(mu_f))
+
+
+def commanded_features(params: ControllerParams, window: Array, command: CommandArrays,
+                       config: StepConfig = DEFAULT_STEP_CONFIG
+                       ) -> tuple[Array, Array, Array]:
+    """The first half of :func:`step`: the FEM's Gaussian, looked ahead, then commanded.
+
+    Returns (mu_f, sigma_f) after the command and the FEM's own means (12,) before both.
+    """
+    raw_mu, raw_sigma = feature_gaussian(params, window, config)
+    mu_f, sigma_f = look_ahead(raw_mu, raw_sigma, config.lookahead_s)
+    return (*apply_command(mu_f, sigma_f, command), raw_mu)
+
+
 def step(params: ControllerParams, window: Array, command: CommandArrays, key: Array, *,
          config: StepConfig = DEFAULT_STEP_CONFIG) -> Reference:
     """One controller step: a raw physical window (30, 15) -> :class:`Reference`.
@@ -115,7 +175,7 @@ def step(params: ControllerParams, window: Array, command: CommandArrays, key: A
         key: PRNG key for the Monte-Carlo samples (unused in ``"sigma"`` mode).
         config: static step configuration.
     """
-    mu_f, sigma_f = apply_command(*feature_gaussian(params, window, config), command)
+    mu_f, sigma_f, _ = commanded_features(params, window, command, config)
     return reference_from_features(params, mu_f, sigma_f, key, config=config)
 
 

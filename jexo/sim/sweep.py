@@ -202,6 +202,7 @@ def commanded_kinds(row: dict) -> dict:
 def add_tracking(rows: list[dict], spec: SweepSpec, trace, *,
                  settle_strides: int | None = None) -> None:
     """Add the realized-vs-commanded columns of :mod:`jexo.sim.tracking` to each row."""
+    from jexo.evaluate import timing
     from jexo.sim import tracking
 
     settle = tracking.SETTLE_STRIDES if settle_strides is None else settle_strides
@@ -218,6 +219,9 @@ def add_tracking(rows: list[dict], spec: SweepSpec, trace, *,
                                                body.thigh_m, body.shank_m)
         row.update(tracking.tracking_summary(walked, own, commanded_kinds(row), 0.0,
                                              float(time[-1]), settle, reference))
+        settle_s = walked[min(settle, len(walked) - 1)].start_s if walked else 0.0
+        row.update(timing.closed_loop_lags(time, trace.theta_d[i], trace.q[i], trace.q_own[i],
+                                           trace.q_intent[i], trace.phase[i], settle_s))
         if row["terrain"].startswith("stairs"):
             errors = tracking.step_height_errors(landed, own_landed, 0.5 * STAIR_RISE_M)
             row["stair_landings"] = float(len(errors))
