@@ -23,10 +23,15 @@ from jexo.bench.inputs import bench_inputs, fem_config
 from jexo.models import fused
 from jexo.models.cpm import CPMConfig
 from jexo.names import FEATURES
-from jexo.propagate.command import apply_command
 from jexo.propagate.gaussian import fit_normal
 from jexo.propagate.impedance import impedance_gains
-from jexo.propagate.step import StepConfig, cpm_ensemble_physical, feature_gaussian, step
+from jexo.propagate.step import (
+    StepConfig,
+    command_features,
+    cpm_ensemble_physical,
+    feature_gaussian,
+    step,
+)
 
 QUANTITIES = ("mu_f", "sigma_f", "theta_d", "dtheta_d", "K", "D")
 
@@ -37,7 +42,7 @@ def mc_step_from_draws(params, window, command, eps, config: StepConfig) -> dict
     The same composition as :func:`jexo.propagate.step.step` (FEM Gaussian, command,
     samples mu + sigma eps through the CPMs, pooled fit, impedance law).
     """
-    mu_f, sigma_f = apply_command(*feature_gaussian(params, window, config), command)
+    mu_f, sigma_f = command_features(*feature_gaussian(params, window, config), command, config)
     outputs = cpm_ensemble_physical(params, mu_f + sigma_f * eps, config)
     mean, std = fit_normal(outputs, axis=(0, 2))
     joints = params.k_s.shape[-1]

@@ -18,9 +18,9 @@ from jexo.evaluate.predict import feature_gaussian_chunk, map_chunks, pad_to_chu
 from jexo.evaluate.walking import Walking
 from jexo.models.artefact import ArtefactMeta, ControllerParams
 from jexo.names import FEATURES, SIDES
-from jexo.propagate.command import CommandArrays, apply_command
+from jexo.propagate.command import CommandArrays
 from jexo.propagate.montecarlo import propagate_monte_carlo
-from jexo.propagate.step import StepConfig, cpm_ensemble_physical
+from jexo.propagate.step import StepConfig, command_features, cpm_ensemble_physical
 
 SOURCES = ("controller", "cpm")  # what feeds the CPMs: the FEM's Gaussian, or the labels
 # reference_fn(command) -> theta_d (n, 4), dtheta_d (n, 4) (JOINTS order) and the
@@ -34,7 +34,7 @@ def _commanded_chunk(params, mu_f, sigma_f, command, key, step_cfg: StepConfig):
     ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
 
     def one(mu, sigma):
-        mu, sigma = apply_command(mu, sigma, command)
+        mu, sigma = command_features(mu, sigma, command, step_cfg)  # looked ahead, as step
         mean, _ = propagate_monte_carlo(ensemble, mu, sigma, key, step_cfg.n_samples)
         return mean, mu
 

@@ -159,8 +159,13 @@ def commanded_features(params: ControllerParams, window: Array, command: Command
     Returns (mu_f, sigma_f) after the command and the FEM's own means (12,) before both.
     """
     raw_mu, raw_sigma = feature_gaussian(params, window, config)
-    mu_f, sigma_f = look_ahead(raw_mu, raw_sigma, config.lookahead_s)
-    return (*apply_command(mu_f, sigma_f, command), raw_mu)
+    return (*command_features(raw_mu, raw_sigma, command, config), raw_mu)
+
+
+def command_features(mu_f: Array, sigma_f: Array, command: CommandArrays,
+                     config: StepConfig = DEFAULT_STEP_CONFIG) -> tuple[Array, Array]:
+    """The FEM's Gaussian looked ahead (``config.lookahead_s``), then commanded."""
+    return apply_command(*look_ahead(mu_f, sigma_f, config.lookahead_s), command)
 
 
 def step(params: ControllerParams, window: Array, command: CommandArrays, key: Array, *,
