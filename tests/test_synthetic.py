@@ -284,7 +284,7 @@ def test_cohort_protocol_gives_sane_descent_labels_and_every_condition(tmp_path)
                    for k in ("height", "length", "velocity"))
         # Risers up to 20 cm (instructed stairs) and the landing FK's ~1.5 cm.
         assert h.max() < 0.03 and h.min() > -0.215 and np.mean(h < -0.1) > 0.4
-        assert l.min() > 0.2 and v.min() > 0.0 and v.max() < 0.7
+        assert l.min() > 0.18 and v.min() > 0.0 and v.max() < 0.7  # 28 cm treads
 
 
 def test_hemiparetic_walker_logs_the_requested_step_length_ratio(tmp_path):

@@ -4,7 +4,8 @@ A controller whose Command Predictor learns E[kinematics | features] can only an
 therapist's override if the data vary the features on their own. Self-selected walking
 does not: at the norms of each speed, step length, step velocity and clearance all grow
 with speed together (r ~ 0.9). So each virtual subject also walks instructed trials: on a
-treadmill at belt speeds from slow rehabilitation (0.1 m/s) to brisk walking (1.7 m/s),
+treadmill at belt speeds from slow rehabilitation (0.1 m/s) to brisk walking (1.7 m/s; half
+of the level time at 0.1-0.25 m/s, the speeds of exoskeleton gait training),
 level and inclined, and on stairs, told every few strides to take longer or shorter steps
 at the same belt speed (cadence adjusts), to lift the foot higher or lower, and to walk
 quicker or slower (the belt speed changes), alone and combined.
@@ -63,6 +64,12 @@ STRIDE_TIME_RANGE_S = (0.8, 5.0)
 MAX_STEP_LENGTH_HEIGHTS = 0.40
 BELT_SPEED_RANGE_M_S = (0.1, 1.7)  # v = u / 2.14 spans COMMAND_RANGES["step_velocity"]
 RAMP_SPEED_RANGE_M_S = (0.1, 1.3)
+# The speeds of exoskeleton gait training (the paper's users walk 0.14-0.19 m/s): a share of
+# each subject's level instructed time is spent there, so every override is answered at the
+# speeds the controller is used at (a log-uniform belt alone gives them few instructions:
+# at 3 s strides an instruction lasts ~12 s, at 1 m/s ~4 s).
+SLOW_SPEED_RANGE_M_S = (0.1, 0.25)
+SLOW_LEVEL_SHARE = 0.5
 STAIR_SPEED_RANGE_M_S = (0.3, 0.7)  # horizontal: stride time 0.8-1.9 s on 28 cm treads
 INSTRUCTED_RISERS_M = (0.12, 0.14, 0.16, 0.18, 0.20)
 STRIDES_PER_INSTRUCTION = (3, 5)
@@ -129,8 +136,12 @@ def instructed_protocol(subject: Subject, rng: np.random.Generator,
                 if kind == "ramp":
                     incline = float(rng.choice(RAMP_INCLINES_DEG)) * (1 if up else -1)
                 duration = min(TRIAL_S[kind], max(budget - used, 15.0))
+                speeds = None
+                if kind == "level" and n == 1:  # the slow share first, its own trial
+                    speeds = SLOW_SPEED_RANGE_M_S
+                    duration = min(TRIAL_S[kind], max(SLOW_LEVEL_SHARE * budget, 15.0))
                 spec = _treadmill_trial(subject, rng, f"instructed_{kind}{n:02d}", incline,
-                                        duration)
+                                        duration, speeds)
             specs.append(spec)
             used += spec.duration_s
     return specs
@@ -144,10 +155,13 @@ def _stride_time(subject: Subject, segment: Segment) -> float:
     return step_norms(subject, segment).stride_time
 
 
-def _treadmill_trial(subject, rng, name, incline_deg, duration_s) -> TrialSpec:
-    """Belt walking (level or inclined): a self-selected start, then instructions."""
+def _treadmill_trial(subject, rng, name, incline_deg, duration_s,
+                     speed_range_m_s=None) -> TrialSpec:
+    """Belt walking (level or inclined): a self-selected start, then instructions, the belt
+    within ``speed_range_m_s`` (None: the terrain's whole range)."""
     terrain = ramp(incline_deg) if incline_deg else LEVEL
-    lo_u, hi_u = RAMP_SPEED_RANGE_M_S if incline_deg else BELT_SPEED_RANGE_M_S
+    lo_u, hi_u = speed_range_m_s or (RAMP_SPEED_RANGE_M_S if incline_deg
+                                     else BELT_SPEED_RANGE_M_S)
     hi_u = min(hi_u, max_belt_speed(subject))  # a 1.50 m user cannot step 1.7 m/s
     state = {"speed": _log_uniform(rng, lo_u, hi_u), "length": None, "lift": None,
              "told": None, "k": 0, "offset": rng.uniform(size=3)}
