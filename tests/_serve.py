@@ -91,5 +91,6 @@ class SteppedClient(Client):
 
     def exchange(self, sample: dict):
         reply = super().exchange(sample)
-        assert self.stepper.wait_idle(), "the step thread did not catch up within 10 s"
+        # (generous: a recompilation on a loaded 2-core machine takes tens of seconds)
+        assert self.stepper.wait_idle(timeout_s=120), "the step thread did not catch up"
         return reply

@@ -14,7 +14,7 @@ def add_arguments(parser) -> None:
                         help="a training run directory (or its controller/ artefact)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to bind, UDP and page (default 127.0.0.1: this machine "
-                        "only; another address needs --peer)")
+                        "only; another address needs --peer or --keyed)")
     parser.add_argument("--port", type=int, default=DEFAULT_UDP_PORT,
                         help=f"UDP port for sensor samples (default {DEFAULT_UDP_PORT})")
     parser.add_argument("--ui-port", type=int, default=DEFAULT_UI_PORT,
@@ -43,7 +43,15 @@ def add_arguments(parser) -> None:
                         help="read the page's token from FILE")
     access.add_argument("--peer", default=None, metavar="HOST[:PORT]",
                         help="accept sensor datagrams only from this address (default: "
-                        "loopback senders only; required when --host is not loopback)")
+                        "loopback senders only, any sender with --keyed; required when "
+                        "--host is not loopback and the protocol is unkeyed)")
+    access.add_argument("--keyed", action="store_true",
+                        help="the keyed protocol (version 2, docs/protocol.md) for a shared "
+                        "network: every datagram carries an HMAC-SHA256 tag; the key from "
+                        "$JEXO_SERVE_KEY, else generated and printed at start")
+    access.add_argument("--key-file", default=None, metavar="FILE",
+                        help="the keyed protocol with the key in FILE (64 hex digits; implies "
+                        "--keyed)")
     safety = parser.add_argument_group("safe changes")
     safety.add_argument("--ramp-cm-s", type=float, default=2.0,
                         help="ramp rate of overrides: cm/s for step height, length and "
@@ -76,6 +84,7 @@ def run(args) -> int:
 
     from jexo.errors import ConfigError
     from jexo.serve.auth import resolve_token
+    from jexo.serve.keyed import resolve_key
     from jexo.serve.ramp import RAMP_RATES, CommandRamp
     from jexo.serve.record import SessionRecorder, check_sidecar
     from jexo.serve.server import JexoServer, load_realtime
@@ -88,9 +97,11 @@ def run(args) -> int:
         if not getattr(args, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be positive")
     # Refusals first: seconds before the model loads and compiles, nothing written.
-    if args.peer is None and not is_loopback(args.host):
+    key, key_source = resolve_key(args.keyed, args.key_file)
+    if args.peer is None and key is None and not is_loopback(args.host):
         raise ConfigError(f"binding beyond loopback ({args.host}) needs a peer: the address of "
-                          f"the exoskeleton's computer (--peer HOST[:PORT])")
+                          f"the exoskeleton's computer (--peer HOST[:PORT]), or the keyed "
+                          f"protocol (--keyed)")
     sidecar = {"subject_id": args.subject, "trial_condition": args.trial_condition,
                "operator": args.operator, "site": args.site}
     if not args.no_record:
@@ -108,7 +119,7 @@ def run(args) -> int:
         server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port,
                             session=Session(on_disconnect=args.on_disconnect), token=token,
                             peer=args.peer, ramp=ramp,
-                            realtime_priority=args.realtime_priority)
+                            realtime_priority=args.realtime_priority, key=key)
     except OSError as err:
         raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
                           f"{err.strerror}") from None
@@ -121,6 +132,7 @@ def run(args) -> int:
                 "ramp": {"rates_si_per_s": ramp.rate_by_kind,
                          "phase_advance_pct_per_s": ramp.phase_rate},
                 "on_disconnect": args.on_disconnect, "peer": args.peer,
+                "protocol_version": server.udp.version,
                 "host": args.host, "port": server.udp_address[1]}
         try:
             server.attach_recorder(SessionRecorder(args.sessions, info, sidecar,
@@ -148,6 +160,9 @@ def run(args) -> int:
     gc.freeze()  # the model and jax's objects: out of every later full collection's scan
     print(server.announce(), flush=True)  # the terminal only: the URL carries the token
     print(f"page token: {token_source}", flush=True)
+    if key is not None:  # the terminal only, as the token; never logged or recorded
+        print(f"UDP key (keyed protocol): {key.hex() if key_source == 'generated' else ''}"
+              f"{'' if key_source == 'generated' else 'from ' + key_source}", flush=True)
     try:
         return server.run()
     finally:

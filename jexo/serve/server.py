@@ -93,13 +93,15 @@ class JexoServer:
     loopback only); ``peer`` pins the UDP sender (required beyond loopback). ``recorder``:
     a :class:`jexo.serve.record.SessionRecorder` (or None: nothing recorded). ``ramp``:
     the :class:`jexo.serve.ramp.CommandRamp` (default rates). ``realtime_priority``: run the
-    UDP loop's thread at this SCHED_FIFO priority (Linux, needs CAP_SYS_NICE).
+    UDP loop's thread at this SCHED_FIFO priority (Linux, needs CAP_SYS_NICE). ``key``
+    (32 bytes): the keyed protocol, version 2 (:mod:`jexo.serve.keyed`), for a shared
+    network; None: version 1, for loopback or a point-to-point cable.
     """
 
     def __init__(self, realtime: RealtimeController, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None, token: str | None = None,
                  peer: str | None = None, ramp: CommandRamp | None = None, recorder=None,
-                 realtime_priority: int | None = None):
+                 realtime_priority: int | None = None, key: bytes | None = None):
         if token is None and not is_loopback(host):
             raise ConfigError(f"binding beyond loopback ({host}) needs a page token")
         self.token = token
@@ -113,7 +115,7 @@ class JexoServer:
         self.session.listeners.append(lambda entry: self.watch.note("session", entry["action"]))
         self.udp = UdpServer(realtime, self.session, self.metrics, host, port, peer=peer,
                              ramp=self.ramp, realtime_priority=realtime_priority,
-                             watch=self.watch)
+                             watch=self.watch, key=key)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -148,7 +150,8 @@ class JexoServer:
 
     def _health_extra(self) -> dict:
         stepper = self.udp.stepper
-        body = {"watch": self.watch.snapshot(),
+        body = {"protocol": {"version": self.udp.version, "keyed": self.udp.key is not None},
+                "watch": self.watch.snapshot(),
                 "step_thread": {"backlog": stepper.backlog, "skipped_steps": stepper.skipped_steps,
                                 "errors": stepper.errors, "hold_ms": stepper.hold_s * 1e3}}
         if self.recorder is None:
@@ -170,12 +173,14 @@ class JexoServer:
     def announce(self) -> str:
         """The start-up lines for the terminal (the page URL carries the token)."""
         host = self.udp_address[0]
-        scope = ("loopback only (this machine); pass --host 0.0.0.0 --peer EXO_HOST to "
-                 "listen on the network" if host.startswith("127.")
+        scope = ("loopback only (this machine); pass --host 0.0.0.0 --peer EXO_HOST (or "
+                 "--keyed) to listen on the network" if host.startswith("127.")
                  else "all interfaces: reachable from the network" if host == "0.0.0.0"
                  else f"interface {host}")
+        protocol = ("keyed protocol (version 2, HMAC-SHA256)" if self.udp.key is not None
+                    else "unkeyed protocol (version 1)")
         lines = [f"jexo serve: UDP references on {host}:{self.udp_address[1]} ({scope}); "
-                 f"{self.udp.peer.describe()}",
+                 f"{protocol}; {self.udp.peer.describe()}",
                  f"therapist page: {self.login_url}"]
         if self.recorder is not None:
             lines.append(f"recording this session to {self.recorder.directory}")

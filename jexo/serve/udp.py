@@ -15,6 +15,12 @@ Peer: the loop accepts samples only from the configured peer address (``peer="HO
 ``"HOST:PORT"``); without one it accepts loopback senders only, and a server bound beyond
 loopback refuses to start without a peer (docs/protocol.md, "Who may send samples").
 
+Keyed (``key``, protocol version 2, :mod:`jexo.serve.keyed`): a sample counts only if its
+HMAC-SHA256 tag is right and its (stream, counter) is new; forged, replayed and reordered
+datagrams are dropped and counted (``bad_tag``, ``replayed``, ``reordered``). The key is
+what authenticates the sender, so a keyed server accepts any address (a ``peer``, if given,
+still pins it); every reply is tagged and numbered in turn.
+
 One server drives one exoskeleton: each sender's sequence numbers are checked separately
 (serial-number arithmetic, so the uint32 counter may wrap). Seq 0 starts a new stream: the
 controller is reset (empty window, no previous sample time), so a client that restarts
@@ -34,8 +40,17 @@ from collections import OrderedDict
 from jexo.errors import ConfigError
 from jexo.names import OTHER_STATUS_CODE, STATUS_CODES
 from jexo.propagate.driver import RealtimeController
+from jexo.serve.keyed import HmacSha256, ReplayGuard, open_datagram, seal
 from jexo.serve.metrics import Metrics
-from jexo.serve.protocol import ProtocolError, pack_reference_values, unpack_sensor
+from jexo.serve.protocol import (
+    KEYED_VERSION,
+    SENSOR_MAGIC,
+    SENSOR_SIZE,
+    VERSION,
+    ProtocolError,
+    pack_reference_values,
+    unpack_sensor,
+)
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Published, Session
 from jexo.serve.stepper import N_OUTPUTS, Stepper
@@ -59,11 +74,13 @@ class PeerFilter:
     """Address pinning: which senders may feed the controller.
 
     ``peer`` "HOST" (any port) or "HOST:PORT"; HOST is resolved once, at start. ``None``:
-    loopback senders only (the default for a loopback server).
+    loopback senders only (the default for a loopback server), or with ``keyed`` any
+    sender (the key authenticates it).
     """
 
-    def __init__(self, peer: str | None):
+    def __init__(self, peer: str | None, keyed: bool = False):
         self.peer = peer
+        self.keyed = keyed
         self.host: str | None = None
         self.port: int | None = None
         if peer is not None:
@@ -77,12 +94,13 @@ class PeerFilter:
 
     def allows(self, sender) -> bool:
         if self.host is None:
-            return sender[0].startswith("127.")
+            return self.keyed or sender[0].startswith("127.")
         return sender[0] == self.host and (self.port is None or sender[1] == self.port)
 
     def describe(self) -> str:
         if self.host is None:
-            return "samples accepted from loopback senders only"
+            return ("samples accepted from any sender holding the key (keyed protocol)"
+                    if self.keyed else "samples accepted from loopback senders only")
         port = "any port" if self.port is None else f"port {self.port}"
         return f"samples accepted only from {self.host} ({port})"
 
@@ -111,19 +129,29 @@ class UdpServer:
 
     ``realtime``: the driver; from now on only this server's step thread pushes into it.
     ``recorder`` (optional): an object with ``record(row)`` taking one tuple per handled
-    sample (see :data:`jexo.serve.record.STREAM_COLUMNS`); it must not block.
+    sample (see :data:`jexo.serve.record.STREAM_COLUMNS`); it must not block. ``key``
+    (32 bytes): speak the keyed protocol (version 2) only.
     """
 
     def __init__(self, realtime: RealtimeController, session: Session, metrics: Metrics,
                  host: str = "127.0.0.1", port: int = 0, poll_s: float = 0.1,
                  peer: str | None = None,
                  ramp: CommandRamp | None = None, recorder=None,
-                 realtime_priority: int | None = None, watch: Watch | None = None):
-        if peer is None and not is_loopback(host):
+                 realtime_priority: int | None = None, watch: Watch | None = None,
+                 key: bytes | None = None):
+        if peer is None and key is None and not is_loopback(host):
             raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
-                              f"of the exoskeleton's computer (--peer HOST[:PORT])")
+                              f"of the exoskeleton's computer (--peer HOST[:PORT]), or the "
+                              f"keyed protocol (--keyed)")
+        if key is not None and len(key) != 32:
+            raise ConfigError(f"the keyed protocol's key must be 32 bytes, got {len(key)}")
         self.realtime, self.session, self.metrics = realtime, session, metrics
-        self.peer = PeerFilter(peer)
+        self.key = key
+        self._mac = None if key is None else HmacSha256(key)
+        self.version = VERSION if key is None else KEYED_VERSION
+        self._streams = ReplayGuard()
+        self._reply_counter = 0  # keyed: every reply's number, one count per server
+        self.peer = PeerFilter(peer, keyed=key is not None)
         self.ramp = ramp or CommandRamp()
         self._own_watch = watch is None
         self.watch = watch or Watch()
@@ -154,7 +182,16 @@ class UdpServer:
             self.metrics.dropped("wrong_peer")
             return None
         try:
-            message = unpack_sensor(datagram)
+            if self.key is None:
+                message = unpack_sensor(datagram)
+            else:
+                body, stream, counter = open_datagram(self._mac, datagram, SENSOR_MAGIC,
+                                                      SENSOR_SIZE, "sensor")
+                replay = self._streams.check(stream, counter)
+                if replay is not None:
+                    self.metrics.dropped(replay)
+                    return None
+                message = unpack_sensor(body, KEYED_VERSION)
         except ProtocolError as err:
             self.metrics.dropped(err.reason)
             return None
@@ -181,7 +218,10 @@ class UdpServer:
             status, step_index, latency, values = "error", 0, 0.0, _ZEROS
         code = STATUS_CODES.get(status, OTHER_STATUS_CODE)
         out = pack_reference_values(code, message.seq, step_index, message.client_time_ns,
-                                    time.time_ns(), latency, values)
+                                    time.time_ns(), latency, values, self.version)
+        if self.key is not None:
+            out = seal(self._mac, out, stream, self._reply_counter)
+            self._reply_counter += 1
         self.session.publish(Published(status, message.seq, step_index, message.sample_time_s,
                                        latency, values, self.ramp.arrays))
         self.metrics.answered(status)
