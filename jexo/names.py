@@ -71,6 +71,11 @@ OPTIONAL_CHANNELS = ("load_share_l", "thigh_length", "shank_length")
 # The segment lengths the X2 is fitted with [m], constant over a log (its sidecar): the
 # default preset's FEM sees them beside CHANNELS (jexo.train.config).
 SEGMENT_CHANNELS = ("thigh_length", "shank_length")
+# Stride memory (jexo.data.stride_memory): per leg, the last completed stride's measured
+# features and whether there is one yet; appended to the window as constant channels when a
+# controller is trained with it (its artefact's channels say so).
+MEMORY_KINDS = ("valid", "step_height", "step_length", "step_clearance", "step_velocity")
+MEMORY_CHANNELS = tuple(f"memory_{k}_{s}" for s in SIDES for k in MEMORY_KINDS)
 WINDOW_LENGTH = 30  # samples, 300 ms at 100 Hz (paper Sec. II-B)
 WINDOW_STEP = 5  # samples, 50 ms (paper Sec. II-B)
 SAMPLE_RATE_HZ = 100.0  # paper Sec. II-B

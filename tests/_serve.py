@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -21,7 +22,7 @@ from jexo.models import (
     save_artefact,
 )
 from jexo.models.normalization import identity_channel_normalizer, identity_range_scaler
-from jexo.names import FEATURES, OUTPUTS
+from jexo.names import CHANNELS, FEATURES, OUTPUTS
 from jexo.serve.client import Client
 from jexo.serve.protocol import SENSOR_FIELDS
 from jexo.x2_constants import D_S, K_S
@@ -31,15 +32,19 @@ SMALL_CPM = CPMConfig(widths=(8, 4))
 SMALL_MEMBERS = 2
 
 
-def small_artefact(run_dir: Path, seed: int = 0) -> Path:
+def small_artefact(run_dir: Path, seed: int = 0, channels: tuple[str, ...] = CHANNELS) -> Path:
     """Save a random-weight controller with tiny heads to ``run_dir``; returns ``run_dir``.
+
+    ``channels``: the FEM's input channels (e.g. with ``MEMORY_CHANNELS``, the stride memory).
 
     The weights are drawn with numpy into the shapes ``init_controller_params`` gives
     (``eval_shape``, which skips its slow eager init); normalisers and gains are the ones
     it sets (identity, sigma_max 1, the paper's K_S and D_S).
     """
+    fem = dataclasses.replace(SMALL_FEM, channels=len(channels))
+
     def init(key):
-        return init_controller_params(key, SMALL_FEM, SMALL_CPM, SMALL_MEMBERS)
+        return init_controller_params(key, fem, SMALL_CPM, SMALL_MEMBERS)
 
     shapes = jax.eval_shape(init, jax.random.key(seed))
     rng = np.random.default_rng(seed)
@@ -49,13 +54,13 @@ def small_artefact(run_dir: Path, seed: int = 0) -> Path:
 
     params = ControllerParams(
         fem=draw(shapes.fem), cpm=draw(shapes.cpm),
-        channel_norm=identity_channel_normalizer(SMALL_FEM.channels),
+        channel_norm=identity_channel_normalizer(fem.channels),
         feature_scale=identity_range_scaler(len(FEATURES)),
         output_scale=identity_range_scaler(len(OUTPUTS)),
         sigma_max=np.ones(len(OUTPUTS), np.float32),
         k_s=np.asarray(K_S, np.float32), d_s=np.asarray(D_S, np.float32))
-    save_artefact(run_dir, params, ArtefactMeta(fem=SMALL_FEM, cpm=SMALL_CPM,
-                                                members=SMALL_MEMBERS))
+    save_artefact(run_dir, params, ArtefactMeta(fem=fem, cpm=SMALL_CPM, members=SMALL_MEMBERS,
+                                                channels=tuple(channels)))
     return run_dir
 
 

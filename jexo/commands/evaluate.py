@@ -40,6 +40,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from jexo.data.dataset import load_dataset
+    from jexo.data.pipeline import PipelineConfig
     from jexo.evaluate import (
         evaluate,
         format_command_response_table,
@@ -47,11 +48,14 @@ def run(args) -> int:
         format_table,
         subjects_from_logs,
     )
+    from jexo.models.artefact import load_artefact
 
-    dataset = load_dataset(args.data)
+    # The logs' windows as the model was trained on them (with the stride memory or not).
+    params, meta = load_artefact(args.model)
+    dataset = load_dataset(args.data, PipelineConfig.for_controller(meta.channels))
     sweep = not args.no_command_response
     subjects = subjects_from_logs(args.data)
-    result = evaluate(args.model, dataset, n_samples=args.samples, max_windows=args.max_windows,
+    result = evaluate((params, meta), dataset, n_samples=args.samples, max_windows=args.max_windows,
                       seed=args.seed, plots=args.plots, command_response=sweep,
                       segment_lengths={name: (s.thigh_length_m, s.shank_length_m)
                                        for name, s in subjects.items()} if sweep else None,

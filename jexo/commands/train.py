@@ -21,6 +21,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="override the preset's seed")
     parser.add_argument("--max-epochs", type=int, default=None,
                         help="cap the preset's FEM and CPM epochs (early stopping still applies)")
+    parser.add_argument("--stride-memory", action="store_true",
+                        help="the FEM also sees each leg's last completed stride, measured "
+                             "causally from the stream (TrainConfig.stride_memory)")
     parser.add_argument("--force", action="store_true",
                         help="replace an existing artefact in RUN_DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -32,6 +35,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from jexo.data.dataset import load_dataset
+    from jexo.data.pipeline import PipelineConfig
     from jexo.errors import JexoError
     from jexo.models.artefact import ARTEFACT_DIR, CURRENT_FILE, save_artefact
     from jexo.train.config import preset
@@ -42,13 +46,16 @@ def run(args) -> int:
         raise JexoError(f"{out} already holds a trained controller; pass --force to replace it")
     import dataclasses
 
-    config = preset(args.config, **({} if args.seed is None else {"seed": args.seed}))
+    overrides = {} if args.seed is None else {"seed": args.seed}
+    if args.stride_memory:
+        overrides["stride_memory"] = True
+    config = preset(args.config, **overrides)
     if args.max_epochs is not None:
         cap = lambda o: dataclasses.replace(o, max_epochs=min(o.max_epochs, args.max_epochs))  # noqa: E731
         config = dataclasses.replace(config, fem_optim=cap(config.fem_optim),
                                      cpm_optim=cap(config.cpm_optim))
     started = time.perf_counter()
-    dataset = load_dataset(args.data)
+    dataset = load_dataset(args.data, PipelineConfig(stride_memory=config.stride_memory))
     print(f"loaded {len(dataset)} windows of {len(dataset.subjects)} subjects from {args.data} "
           f"in {time.perf_counter() - started:.1f} s")
     out.mkdir(parents=True, exist_ok=True)

@@ -27,7 +27,8 @@ from jexo.errors import JexoError
 class Dataset:
     """Windows and labels of many trials; rows of every ``(n, ...)`` array match."""
 
-    windows: np.ndarray  # (n, 30, C) float32, physical units, channels order
+    windows: np.ndarray  # (n, 30, C) float32, physical units, channels order (stride memory
+    # last when the pipeline keeps it: names.MEMORY_CHANNELS, constant over the window)
     features: np.ndarray  # (n, 12) float32, names.FEATURES order
     kinematics: np.ndarray  # (n, 8) float32, names.OUTPUTS order
     time: np.ndarray  # (n,) time of the window's last sample [s]
@@ -65,11 +66,16 @@ def window_ends(valid: np.ndarray, since_restart: np.ndarray,
 
 def trial_windows(processed: ProcessedTrial, length: int = names.WINDOW_LENGTH,
                   step: int = names.WINDOW_STEP) -> tuple[np.ndarray, np.ndarray]:
-    """``(windows (n, length, C), ends (n,))`` of one processed trial."""
+    """``(windows (n, length, C + M), ends (n,))`` of one processed trial: the channels, and
+    the stride memory at each window's last point as M constant channels (as
+    :func:`jexo.data.window.fem_window` gives the real-time loop's FEM)."""
     ends = window_ends(processed.valid, processed.since_restart, length, step)
     view = np.lib.stride_tricks.sliding_window_view(processed.channels, length, axis=0)
     # sliding_window_view puts the window axis last: (T - length + 1, C, length).
-    return np.swapaxes(view[ends - (length - 1)], 1, 2), ends
+    windows = np.swapaxes(view[ends - (length - 1)], 1, 2)
+    memory = processed.memory[ends]
+    memory = np.broadcast_to(memory[:, None, :], (len(ends), length, memory.shape[1]))
+    return np.concatenate([windows, memory.astype(windows.dtype)], axis=2), ends
 
 
 def load_dataset(source: str | Path | Iterable[str | Path | Trial | ProcessedTrial],
@@ -91,6 +97,12 @@ def load_dataset(source: str | Path | Iterable[str | Path | Trial | ProcessedTri
     else:
         items = list(source)
     processed = [_processed(item, config, log_config) for item in items]
+    memory_width = len(names.MEMORY_CHANNELS) if config.stride_memory else 0
+    for p in processed:
+        if p.memory.shape[1] != memory_width:
+            raise JexoError(f"{p.name}: processed with{'out' if memory_width else ''} the "
+                            f"stride memory, but the dataset's config has stride_memory="
+                            f"{config.stride_memory}")
     subjects = tuple(sorted({str(p.meta["subject_id"]) for p in processed}))
 
     parts: dict[str, list[np.ndarray]] = {k: [] for k in (
@@ -109,7 +121,8 @@ def load_dataset(source: str | Path | Iterable[str | Path | Trial | ProcessedTri
         parts["controller"].append(
             np.full(n, names.CONTROLLER_CONDITIONS.index(p.meta["controller_condition"])))
         parts["trial"].append(np.full(n, index))
-    n_channels = len(config.channels)
+    fem_channels = config.window_config().fem_channels
+    n_channels = len(fem_channels)
     empty = {"windows": (0, length, n_channels), "features": (0, len(names.FEATURES)),
              "kinematics": (0, len(names.OUTPUTS))}
     arrays = {k: np.concatenate(v) if v else np.zeros(empty.get(k, (0,)))
@@ -117,7 +130,7 @@ def load_dataset(source: str | Path | Iterable[str | Path | Trial | ProcessedTri
     for k in ("subject", "condition", "controller", "trial"):
         arrays[k] = arrays[k].astype(np.int32)
     return Dataset(**arrays, subjects=subjects, trials=tuple(p.name for p in processed),
-                   channels=tuple(config.channels))
+                   channels=fem_channels)
 
 
 def _processed(item, config: PipelineConfig, log_config: LogConfig) -> ProcessedTrial:

@@ -54,6 +54,21 @@ class PipelineConfig:
     # "auto": the lab's heel_strike_* columns when present, else the foot-plate loads.
     event_source: str = "auto"
     events: EventConfig = field(default_factory=EventConfig)
+    # The stride memory (jexo.data.stride_memory) as extra FEM input; its events always come
+    # from the foot loads, causally (the stream has no marked events).
+    stride_memory: bool = False
+
+    def window_config(self) -> window.WindowConfig:
+        """The causal window these trials are pushed through (jexo.data.window)."""
+        return window.WindowConfig(rate_hz=self.rate_hz, channels=self.channels,
+                                   memory=self.stride_memory, events=self.events)
+
+    @classmethod
+    def for_controller(cls, fem_channels: tuple[str, ...], **overrides) -> PipelineConfig:
+        """The pipeline that gives a controller the windows it was trained on (its artefact's
+        ``meta.channels``: the channels, with the stride memory or not); ConfigError else."""
+        cfg = window.config_for_channels(fem_channels)
+        return cls(channels=cfg.channels, stride_memory=cfg.memory, **overrides)
 
 
 @dataclass(frozen=True)
@@ -63,6 +78,7 @@ class ProcessedTrial:
     time: np.ndarray  # (T,) s, the window's grid (jexo.data.window.run_log)
     channels: np.ndarray  # (T, C) float32 FEM input in config.channels order, physical units
     since_restart: np.ndarray  # (T,) grid points since the window last restarted (a gap)
+    memory: np.ndarray  # (T, M) stride memory at each point, MEMORY_CHANNELS (M = 0 if off)
     features: np.ndarray  # (T, 12) FEATURES order; NaN outside a complete stride
     kinematics: np.ndarray  # (T, 8) OUTPUTS order (rad, rad/s)
     valid: np.ndarray  # (T,) bool: inside a complete stride of both legs
@@ -118,8 +134,7 @@ def process_trial(trial: Trial, config: PipelineConfig = PipelineConfig()) -> Pr
                                             raw["knee_r"], raw["trunk"], thigh, shank)
 
     grid = window.run_log(trial.time, np.column_stack([raw[c] for c in names.RAW_COLUMNS]),
-                          window.WindowConfig(rate_hz=config.rate_hz, channels=config.channels),
-                          segment_lengths=(thigh, shank))
+                          config.window_config(), segment_lengths=(thigh, shank))
     time = grid.time
     kinematics = np.column_stack(
         list(interpolate(time, trial.time, {name: raw[name] for name in names.OUTPUTS})
@@ -135,7 +150,8 @@ def process_trial(trial: Trial, config: PipelineConfig = PipelineConfig()) -> Pr
         landings.extend(leg_landings(side, trial.time, raw_dx, raw_dz, strikes[side]))
     features = feature_matrix(*labels)
     return ProcessedTrial(
-        time=time, channels=grid.channels, since_restart=grid.points, features=features,
+        time=time, channels=grid.channels, since_restart=grid.points, memory=grid.memory,
+        features=features,
         kinematics=kinematics,
         valid=np.all(np.isfinite(features), axis=1), phase=np.column_stack(phases),
         strides=sorted(strides, key=lambda s: (s.start_s, s.leg)),

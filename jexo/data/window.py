@@ -22,6 +22,7 @@ so that a float32 state never holds a large absolute time.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import partial
@@ -33,7 +34,10 @@ import numpy as np
 from jax import Array
 
 from jexo import names
+from jexo.data import stride_memory
 from jexo.data.channels import compute_channels
+from jexo.data.events import EventConfig
+from jexo.errors import ConfigError
 from jexo.names import RAW_COLUMNS
 from jexo.x2_constants import HIP_LIMIT_DEG, KNEE_LIMIT_DEG, SHANK_LENGTH_M, THIGH_LENGTH_M
 
@@ -67,6 +71,9 @@ class WindowConfig:
             default that :func:`init` puts into the state (``init(..., segment_lengths=)``
             sets another, traced one: one compiled ``push`` serves every wearer).
         channels: the window's channels (:data:`names.CHANNELS`, or with optional ones).
+        memory: keep the stride memory (:mod:`jexo.data.stride_memory`) and append it to the
+            FEM's input (:func:`fem_window`); off, its state stays "no stride yet".
+        events: heel-strike thresholds and stride bounds of the memory (the labels').
     """
 
     rate_hz: float = names.SAMPLE_RATE_HZ
@@ -77,6 +84,13 @@ class WindowConfig:
     thigh_length_m: float = THIGH_LENGTH_M
     shank_length_m: float = SHANK_LENGTH_M
     channels: tuple[str, ...] = names.CHANNELS
+    memory: bool = False
+    events: EventConfig = EventConfig()
+
+    @property
+    def fem_channels(self) -> tuple[str, ...]:
+        """Names of the FEM input's channels: the window's, then the memory's if on."""
+        return self.channels + (names.MEMORY_CHANNELS if self.memory else ())
 
     @property
     def max_points(self) -> int:
@@ -98,6 +112,7 @@ class WindowState(NamedTuple):
     to_grid: Array  # () grid periods from the last accepted sample to the next grid time
     pending: Array  # () grid periods since the last accepted sample (over rejected ones)
     segment_lengths: Array  # (2,) thigh, shank [m] of the foot-position channels
+    memory: stride_memory.MemoryState  # each leg's last completed stride (if cfg.memory)
 
 
 class PushInfo(NamedTuple):
@@ -125,7 +140,8 @@ def init(cfg: WindowConfig = DEFAULT_WINDOW_CONFIG, dtype=jnp.float32,
     return WindowState(
         buffer=jnp.zeros((cfg.window_length, len(cfg.channels)), dtype), head=i0, filled=i0,
         last_raw=jnp.zeros(len(RAW_COLUMNS), dtype), started=jnp.zeros((), bool),
-        to_grid=f0, pending=f0, segment_lengths=jnp.asarray(segment_lengths, dtype))
+        to_grid=f0, pending=f0, segment_lengths=jnp.asarray(segment_lengths, dtype),
+        memory=stride_memory.init(dtype))
 
 
 def push(state: WindowState, dt, raw, cfg: WindowConfig = DEFAULT_WINDOW_CONFIG
@@ -173,8 +189,12 @@ def push(state: WindowState, dt, raw, cfg: WindowConfig = DEFAULT_WINDOW_CONFIG
     buffer = state.buffer.at[slots].set(channels.astype(dtype), mode="drop")
     to_grid = jnp.where(good, jnp.where(restart, 1.0, state.to_grid + n_emit.astype(dtype) - gap),
                         state.to_grid)
+    memory = state.memory
+    if cfg.memory:
+        memory = stride_memory.push(memory, gap / cfg.rate_hz, raw, state.segment_lengths,
+                                    good, cfg.events)
     state = state._replace(
-        buffer=buffer, head=((head0 + n_emit) % length).astype(jnp.int32),
+        memory=memory, buffer=buffer, head=((head0 + n_emit) % length).astype(jnp.int32),
         filled=jnp.minimum(filled0 + n_emit, length).astype(jnp.int32),
         started=state.started | good,
         last_raw=jnp.where(good, raw, state.last_raw), to_grid=to_grid.astype(dtype),
@@ -187,6 +207,39 @@ def push(state: WindowState, dt, raw, cfg: WindowConfig = DEFAULT_WINDOW_CONFIG
 def ordered(state: WindowState) -> Array:
     """The ring buffer in time order, oldest first: (window_length, C)."""
     return jnp.roll(state.buffer, -state.head, axis=0)
+
+
+def fem_window(state: WindowState, cfg: WindowConfig = DEFAULT_WINDOW_CONFIG) -> Array:
+    """The FEM's input: :func:`ordered`, with the stride memory appended as constant channels
+    when ``cfg.memory`` (``(window_length, len(cfg.fem_channels))``)."""
+    window = ordered(state)
+    if not cfg.memory:
+        return window
+    memory = stride_memory.channels(state.memory).astype(window.dtype)
+    return jnp.concatenate([window, jnp.broadcast_to(memory, (window.shape[0], len(memory)))],
+                           axis=1)
+
+
+def config_for_channels(fem_channels: tuple[str, ...],
+                        cfg: WindowConfig = DEFAULT_WINDOW_CONFIG) -> WindowConfig:
+    """``cfg`` with the channels and the stride memory a controller's FEM was trained on (its
+    artefact's ``meta.channels``: window channels, then :data:`names.MEMORY_CHANNELS` or not).
+
+    Raises:
+        ConfigError: channels the window cannot give (unknown, or a partial memory).
+    """
+    fem_channels, memory_names = tuple(fem_channels), names.MEMORY_CHANNELS
+    memory = fem_channels[-len(memory_names):] == memory_names
+    channels = fem_channels[:-len(memory_names)] if memory else fem_channels
+    known = names.CHANNELS + names.OPTIONAL_CHANNELS
+    unknown = [c for c in channels if c not in known]
+    if unknown or not channels:
+        raise ConfigError(
+            f"the controller's input channels {list(fem_channels)} are not the window's: "
+            f"{unknown or 'none'} {'are' if len(unknown) > 1 else 'is'} not among "
+            f"{list(known)}" + (f" (the stride memory is {list(memory_names)}, all of it, "
+                                f"last)" if any(c in memory_names for c in unknown) else ""))
+    return dataclasses.replace(cfg, channels=channels, memory=memory)
 
 
 def is_full(state: WindowState) -> Array:
@@ -209,6 +262,7 @@ class GridLog(NamedTuple):
     points: np.ndarray  # (G,) int points since the last restart (0 = the restart's sample)
     sample: np.ndarray  # (G,) index of the raw sample whose push wrote the point
     rejected: np.ndarray  # (N,) bool: raw samples push did not accept
+    memory: np.ndarray  # (G, M) the stride memory after sample[g] (M = 0 if cfg.memory off)
 
 
 @partial(jax.jit, static_argnames=("cfg",))
@@ -216,7 +270,9 @@ def _run_chunk(state, dt, raw, cfg):
     def body(state, sample):
         state, info = push(state, sample[0], sample[1], cfg)
         newest = (state.head - cfg.max_points + jnp.arange(cfg.max_points)) % cfg.window_length
-        return state, (state.buffer[newest], info.emitted, info.restart, info.good)
+        memory = stride_memory.channels(state.memory) if cfg.memory else jnp.zeros(0)
+        return state, (state.buffer[newest], info.emitted, info.restart, info.good,
+                       memory.astype(state.buffer.dtype))
 
     return jax.lax.scan(body, state, (dt, raw))
 
@@ -249,8 +305,8 @@ def run_log(time: np.ndarray, raw: np.ndarray, cfg: WindowConfig = DEFAULT_WINDO
         state, out = _run_chunk(state, dt[start:start + size], raw[start:start + size], cfg)
         outputs.append(out)
         start += size
-    newest, emitted, restart, good = (np.concatenate(x)[:n] for x in zip(*outputs,
-                                                                          strict=True))
+    newest, emitted, restart, good, memory = (
+        np.concatenate(x)[:n] for x in zip(*outputs, strict=True))
     # Sample i wrote its emitted[i] points into the newest rows of its window.
     rank = np.arange(cfg.max_points)
     keep = rank[None, :] >= cfg.max_points - emitted[:, None]
@@ -262,4 +318,4 @@ def run_log(time: np.ndarray, raw: np.ndarray, cfg: WindowConfig = DEFAULT_WINDO
     points = np.arange(len(sample)) - np.repeat(first, np.diff(np.r_[first, len(sample)]))
     anchor = time[np.flatnonzero(restart)][segment] if len(sample) else np.zeros(0)
     return GridLog(time=anchor + points / cfg.rate_hz, channels=channels, points=points,
-                   sample=sample, rejected=~good)
+                   sample=sample, rejected=~good, memory=memory[sample])

@@ -43,7 +43,7 @@ from jexo.models.normalization import (
     identity_channel_normalizer,
     identity_range_scaler,
 )
-from jexo.names import CHANNELS, FEATURES, OUTPUTS
+from jexo.names import CHANNELS, FEATURES, MEMORY_CHANNELS, OUTPUTS
 from jexo.x2_constants import D_S, K_S, SHANK_LENGTH_M, THIGH_LENGTH_M
 
 # 2: ControllerParams gained feature_sigma_scale and output_sigma_scale (calibration).
@@ -344,10 +344,11 @@ def load_artefact(
 ) -> tuple[ControllerParams, ArtefactMeta]:
     """Restore ``(params, meta)`` from a run directory (or its ``controller`` directory).
 
-    The stored channel/feature/output names must equal the expected ones given here;
-    ``channels=None`` accepts :data:`jexo.names.CHANNELS` followed by extra constant
-    channels (segment lengths, stride memory): the caller then builds windows with
-    ``meta.channels``.
+    The stored channel/feature/output names must equal the expected ones given here; the
+    channels may also be followed by :data:`jexo.names.MEMORY_CHANNELS` (a controller trained
+    with the stride memory: the real-time window then appends it). ``channels=None`` accepts
+    :data:`jexo.names.CHANNELS` followed by extra constant channels (segment lengths, stride
+    memory): the caller then builds windows with ``meta.channels``.
     """
     import orbax.checkpoint as ocp
 
@@ -378,6 +379,9 @@ def load_artefact(
     meta = ArtefactMeta.from_json(raw_meta)
     if channels is None:
         channels = (*CHANNELS, *meta.channels[len(CHANNELS):])
+    elif tuple(meta.channels[-len(MEMORY_CHANNELS):]) == MEMORY_CHANNELS:
+        # Trained with the stride memory (jexo.data.stride_memory): the window appends it.
+        channels = tuple(channels) + MEMORY_CHANNELS
     _check_names(meta, {"channels": channels, "features": features, "outputs": outputs})
     checkpointer = ocp.StandardCheckpointer()
     try:

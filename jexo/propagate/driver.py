@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from jexo import names
+from jexo.data import window
 from jexo.names import RAW_COLUMNS
 from jexo.propagate.command import Command, CommandArrays, as_command_arrays
 from jexo.propagate.controller import Controller
@@ -91,6 +92,9 @@ class RealtimeController:
                  command: Command | CommandArrays | None = None, seed: int = 0,
                  deadline_s: float | None = None):
         self.controller = controller
+        # The window gives the controller the input channels it was trained on (stride memory).
+        config = dataclasses.replace(config, window=window.config_for_channels(
+            controller.meta.channels, config.window))
         self.config = config
         self.deadline_s = config.step_every / names.SENSOR_RATE_HZ if deadline_s is None \
             else deadline_s

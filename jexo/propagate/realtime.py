@@ -130,7 +130,8 @@ def serve_step(state: RealtimeState, sample: Sample, command: CommandArrays, key
         command: the therapist command's arrays.
         key: PRNG key for this tick's step (if one runs).
         step_fn: ``(window, command, key) -> Reference``, e.g. ``partial(step, params,
-            config=...)``; static.
+            config=...)``; static. ``window`` is :func:`jexo.data.window.fem_window`: the
+            100 Hz window, with the stride memory if ``config.window.memory``.
         config: static loop configuration.
 
     Returns:
@@ -143,7 +144,8 @@ def serve_step(state: RealtimeState, sample: Sample, command: CommandArrays, key
 
     run = good & full & (state.since_step >= config.step_every)
     fresh, fresh_self = jax.lax.cond(
-        run, lambda: _with_self_selected(step_fn(ordered_window(state), command, key)),
+        run, lambda: _with_self_selected(step_fn(
+            window_lib.fem_window(state.window, config.window), command, key)),
         lambda: (state.reference, state.self_selected))
     # A step that returns NaN/inf is not kept: fall back until the next good step.
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in fresh]))

@@ -67,6 +67,9 @@ class TrainConfig:
     augment: AugmentConfig = AugmentConfig()
     max_validation_samples: int | None = None  # subsample validation windows (speed only)
     sigma_max_samples: int = 256  # Monte-Carlo feature samples per window for sigma_max
+    # The FEM also sees each leg's last completed stride (jexo.data.stride_memory): the
+    # dataset is built with PipelineConfig(stride_memory=True) and the FEM's input is wider.
+    stride_memory: bool = False
 
     def __post_init__(self):
         if self.members < 1:

@@ -17,6 +17,7 @@ Paper Sec. II-C/D, in order:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from functools import partial
@@ -38,7 +39,7 @@ from jexo.models.fem import fem_apply
 from jexo.models.fem_batched import fem_members_apply_noisy
 from jexo.models.fem_conv import conv_fem_apply
 from jexo.models.normalization import fit_channel_normalizer, fit_range_scaler
-from jexo.names import FEATURES, OUTPUTS
+from jexo.names import FEATURES, MEMORY_CHANNELS, OUTPUTS
 from jexo.propagate.step import StepConfig
 from jexo.train.augment import TRUNK, interpolate_pairs, warp_pairs
 from jexo.train.calibration import fit_sigma_scale
@@ -170,6 +171,15 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
         The controller's arrays, its metadata (for ``save_artefact``) and a JSON-able
         training report (split, per-stage summaries, per-epoch log, sigma_max, timings).
     """
+    channels = tuple(dataset.channels)
+    with_memory = channels[-len(MEMORY_CHANNELS):] == MEMORY_CHANNELS
+    if with_memory != config.stride_memory:
+        raise JexoError(f"the dataset's windows {'carry' if with_memory else 'lack'} the "
+                        f"stride memory but config.stride_memory={config.stride_memory}: "
+                        f"load it with PipelineConfig(stride_memory={config.stride_memory})")
+    # The FEM's input width follows the dataset's windows (with the stride memory or not).
+    config = dataclasses.replace(config, fem=dataclasses.replace(config.fem,
+                                                                 channels=len(channels)))
     n_subjects = len(dataset.subjects)
     if n_subjects <= config.validation_subjects:
         raise JexoError(f"{n_subjects} subjects in the data; training needs more than the "
@@ -252,7 +262,7 @@ def train_controller(dataset: Dataset, config: TrainConfig, progress: bool = Tru
                   "validation_windows_used": len(val_rows), "trials": len(dataset.trials),
                   "train_config": config.to_dict()}
     meta = ArtefactMeta(fem=config.fem, cpm=config.cpm, members=config.members,
-                        provenance=provenance)
+                        channels=channels, provenance=provenance)
     report = {
         "config": config.to_dict(),
         **split,
