@@ -6,6 +6,7 @@ import shutil
 
 import jax
 import jax.numpy as jnp
+import ml_dtypes
 import numpy as np
 import pytest
 from numpy_reference import bilstm, cpm_head, fem_ensemble, float64
@@ -39,6 +40,13 @@ def _fem(hidden: int, members: int = 2, heads: int = 3):
 
 def _window(seed: int = 0, shape=(30, 15)):
     return jax.random.normal(jax.random.PRNGKey(100 + seed), shape)
+
+
+def bf16_dense_float64(params):
+    """FEM params in float64 with the dense kernel rounded to bf16 (what bf16 storage reads)."""
+    p = float64(params)
+    rounded = np.asarray(params["dense"]["w"], ml_dtypes.bfloat16).astype(np.float64)
+    return {**p, "dense": {**p["dense"], "w": rounded}}
 
 
 def _fns(impl):
@@ -152,7 +160,13 @@ def test_fast_fem_equals_float64_numpy_within_bf16_tolerance(hidden):
     want = fem_ensemble(params, _window())
     got = np.asarray(jax.jit(fem_fn, static_argnums=2)(params, _window(), cfg))
     np.testing.assert_allclose(got, want, atol=FAST_FEM_ATOL)
-    assert np.abs(got - want).max() > 0  # the bf16 path really ran (f32 would be ~1e-7)
+    # What ran: on a path with a bf16 instruction the bi-LSTMs too are bf16, elsewhere only
+    # the dense kernel's storage is, so the result is float64 with that kernel rounded.
+    storage_only = fem_ensemble(bf16_dense_float64(params), _window())
+    if cpu_kernels.fast_is_bf16():
+        assert np.abs(got - storage_only).max() > ATOL
+    else:
+        np.testing.assert_allclose(got, storage_only, atol=ATOL)
     # Weights converted once (prepare_params' layout) give the same numbers as in-graph.
     bf16 = {**params, "dense": {**params["dense"],
                                 "w": params["dense"]["w"].astype(jnp.bfloat16)}}

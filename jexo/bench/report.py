@@ -5,8 +5,12 @@ A results document (what ``--json FILE`` writes) is one JSON object:
     schema       "jexo-bench/1"
     kind         "latency" | "throughput"
     created      ISO-8601 UTC time
-    machine      {cpu, cores, flags (avx512f, avx512_bf16, amx_bf16, ...), gpu, platform,
-                  load_before, load_after (1-minute load averages; others share the CPUs)}
+    machine      {cpu, cores, flags (avx2, fma, avx512f, avx512_bf16, amx_bf16, asimd, ...),
+                  gpu, platform, load_before, load_after (1-minute load averages; others
+                  share the CPUs)}
+    kernels      the C++ CPU kernels' code path ({path, forced, runnable, built, compiled_for,
+                 fast_numerics}: ``jexo.models.cpu_kernels.kernel_info``)
+    source       {commit, dirty}: the git commit of the jexo that ran (null outside a clone)
     versions     {python, jax, jaxlib, numpy, jexo, and tensorflow / onnxruntime if present}
     config       the run's settings (impls, h, n, repeats, rounds, quick)
     results[]    one row per measurement:
@@ -39,13 +43,15 @@ import json
 import os
 import pathlib
 import platform
+import subprocess
 from collections.abc import Sequence
 from importlib import metadata
 
 import numpy as np
 
 SCHEMA = "jexo-bench/1"
-CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "avx512_fp16", "amx_bf16", "amx_tile")
+CPU_FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16",
+             "avx512_fp16", "amx_tile", "amx_bf16", "asimd", "sve")
 
 
 def summarize(seconds_per_round: Sequence[Sequence[float]]) -> dict[str, float]:
@@ -74,16 +80,23 @@ def load_average() -> float | None:
 
 
 def _cpu_model_and_flags() -> tuple[str, list[str]]:
-    model, flags = platform.processor() or platform.machine(), []
+    """The CPU's name (with its family and model numbers: a VM may name only the vendor's
+    line, "AMD EPYC") and the SIMD flags of CPU_FLAGS it has."""
+    model, flags, ids = platform.processor() or platform.machine(), [], {}
     try:
         for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
             key, _, value = line.partition(":")
-            if key.strip() == "model name" and model in ("", platform.machine()):
+            key = key.strip()
+            if key == "model name" and model in ("", platform.machine()):
                 model = value.strip()
-            elif key.strip() == "flags" and not flags:
+            elif key in ("cpu family", "model") and key not in ids:
+                ids[key] = value.strip()
+            elif key in ("flags", "Features") and not flags:
                 flags = value.split()
     except OSError:
         pass
+    if len(ids) == 2:
+        model = f"{model} (family {ids['cpu family']}, model {ids['model']})"
     return model, [f for f in CPU_FLAGS if f in flags]
 
 
@@ -121,6 +134,29 @@ def versions() -> dict[str, str]:
     return out
 
 
+def kernel_info() -> dict | None:
+    """The CPU kernels' code path (None where they cannot build)."""
+    from jexo.models import cpu_kernels
+
+    try:
+        return cpu_kernels.kernel_info()
+    except (RuntimeError, ValueError) as err:  # a forced path this CPU cannot run
+        return {"path": None, "error": str(err)}
+
+
+def source_commit() -> dict:
+    """The git commit of the jexo source that runs, and whether it has local changes."""
+    root = pathlib.Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
+                                capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--", "jexo"],
+                               check=True, capture_output=True, text=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit, "dirty": bool(dirty)}
+
+
 def new_document(kind: str, config: dict) -> dict:
     """An empty results document with the machine, versions and config filled in."""
     return {
@@ -128,6 +164,8 @@ def new_document(kind: str, config: dict) -> dict:
         "kind": kind,
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "machine": {**machine_info(), "load_before": load_average()},
+        "kernels": kernel_info(),
+        "source": source_commit(),
         "versions": versions(),
         "config": config,
         "results": [],
@@ -177,6 +215,7 @@ def format_table(doc: dict) -> str:
         f"machine: {m['cpu']}, {m['cores']} cores, flags {' '.join(m['flags']) or '-'}, "
         f"gpu {m['gpu'] or '-'}, backend {m['backend']}, "
         f"load {m.get('load_before')} -> {m.get('load_after')}",
+        f"kernels: {_kernels_line(doc.get('kernels'))}; source {_source_line(doc.get('source'))}",
         "versions: " + ", ".join(f"{k} {v}" for k, v in doc["versions"].items()),
         "config: " + ", ".join(f"{k}={v}" for k, v in doc["config"].items()),
         "",
@@ -192,6 +231,19 @@ def format_table(doc: dict) -> str:
         lines += [_row(rcols, {c: c for c in rcols})]
         lines += [_row(rcols, r) for r in doc["ratios"]]
     return "\n".join(head + lines)
+
+
+def _kernels_line(k: dict | None) -> str:
+    if not k or not k.get("path"):
+        return "C++ CPU kernels unavailable" + (f" ({k['error']})" if k and "error" in k else "")
+    forced = " (forced)" if k.get("forced") else ""
+    return f"path {k['path']}{forced}, fast = {k.get('fast_numerics')}"
+
+
+def _source_line(s: dict | None) -> str:
+    if not s or not s.get("commit"):
+        return "-"
+    return s["commit"][:10] + (" + local changes" if s.get("dirty") else "")
 
 
 def _row(cols: Sequence[str], row: dict) -> str:

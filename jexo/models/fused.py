@@ -183,9 +183,11 @@ def _fem_kernel(params: FEMParams, windows: Array, fast: bool) -> Array:
     """All heads on windows (B, T, C) -> (B, members, features) in one kernel call."""
     members, features = params["out"]["b"].shape[:2]
     p = jax.tree_util.tree_map(_merge_heads, params)
-    if fast and p["dense"]["w"].dtype != jnp.bfloat16:  # prepare_params does this once
-        p["dense"] = {**p["dense"], "w": p["dense"]["w"].astype(jnp.bfloat16)}
-    out = cpu_kernels.fem(windows, p["lstm1"], p["lstm2"], p["dense"], p["out"])  # (B, G, 1)
+    dense_dtype = jnp.bfloat16 if fast else jnp.float32  # prepare_params does "fast"'s once
+    if p["dense"]["w"].dtype != dense_dtype:
+        p["dense"] = {**p["dense"], "w": p["dense"]["w"].astype(dense_dtype)}
+    out = cpu_kernels.fem(windows, p["lstm1"], p["lstm2"], p["dense"], p["out"],
+                          reduced=fast)  # (B, G, 1)
     return out.reshape(windows.shape[0], members, features)
 
 
@@ -232,18 +234,41 @@ def cpm_ensemble_apply_fast(params: CPMParams, features: Array,
     return _cpm_batchable(True)(params, features)
 
 
+def pack_lstm(lstm: dict) -> Array:
+    """A bi-LSTM layer's kernels as the bf16 dot products read them: (..., 2, P, 4H, 2).
+
+    ``w_in`` (..., 2, I, 4H) and ``w_rec`` (..., 2, H, 4H) in pairs of rows (row 2p and 2p+1
+    side by side for every gate column; I padded to even), input pairs first: P = ceil(I/2)
+    + H/2. The layout of ``fused_cpu.cc``'s ``LstmPairs``.
+    """
+    def pairs(w):
+        k = w.shape[-2]
+        w = jnp.pad(w, [(0, 0)] * (w.ndim - 2) + [(0, k % 2), (0, 0)])
+        w = w.reshape(*w.shape[:-2], w.shape[-2] // 2, 2, w.shape[-1])
+        return jnp.swapaxes(w, -1, -2)
+    both = jnp.concatenate([pairs(lstm["w_in"]), pairs(lstm["w_rec"])], axis=-3)
+    return both.astype(jnp.bfloat16)
+
+
 def prepare_params(params, impl: str):
     """``params`` (``ControllerParams``) laid out for ``impl``: once, outside the step.
 
-    For ``"fast"`` the FEM dense kernels become bfloat16 (half the bytes every step reads);
+    For ``"fast"`` the FEM dense kernels become bfloat16 (half the bytes every step reads)
+    and, where the CPU kernels compute in bf16, each bi-LSTM layer gets its kernels packed
+    in bf16 pairs (``packed``, :func:`pack_lstm`: half the bytes, no packing per step);
     every other impl gets ``params`` back unchanged. Any impl accepts the result (the others
-    widen the bf16 weights to float32), so this changes speed, never which code runs.
+    widen the bf16 weights to float32 and ignore ``packed``), so this changes speed, never
+    which code runs.
     """
     fem = params.fem
     if resolve_impl(impl) != "fast" or "dense" not in fem or "lstm1" not in fem:
         return params
-    dense = {**fem["dense"], "w": jnp.asarray(fem["dense"]["w"], jnp.bfloat16)}
-    return params._replace(fem={**fem, "dense": dense})
+    fem = {**fem, "dense": {**fem["dense"], "w": jnp.asarray(fem["dense"]["w"], jnp.bfloat16)}}
+    if jax.default_backend() == "cpu" and cpu_kernels.kernels_available() \
+            and cpu_kernels.fast_is_bf16():
+        for name in ("lstm1", "lstm2"):
+            fem[name] = {**fem[name], "packed": pack_lstm(fem[name])}
+    return params._replace(fem=fem)
 
 
 # ---- single-window FEM with a vmap rule that switches to the batched layout ------------

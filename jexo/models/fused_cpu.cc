@@ -191,6 +191,121 @@ inline __m512 TanhV(__m512 z) {
 }
 #endif
 
+#ifndef __AVX512F__
+// ---- portable SIMD (every path without AVX-512): GCC/Clang vector extensions ----------------
+// One source for AVX2 + FMA (8 lanes, one ymm register), NEON and the x86-64 baseline SSE2
+// (4 lanes): the compiler lowers the vector types to the ISA it is told (-march), a * b + c
+// to an FMA where there is one (-ffast-math contracts). 16 vector registers on all three,
+// which sets the blockings below (at most 12 accumulators).
+#define JEXO_PORTABLE_SIMD 1
+#ifdef __AVX2__
+constexpr int kLanes = 8;
+#else
+constexpr int kLanes = 4;
+#endif
+typedef float VF __attribute__((vector_size(4 * kLanes)));
+typedef int32_t VI __attribute__((vector_size(4 * kLanes)));
+typedef uint16_t VH __attribute__((vector_size(2 * kLanes)));
+
+inline VF LoadV(const float* p) {
+  VF v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline VF LoadV(const uint16_t* p) {  // bf16 storage: the high half of an f32
+  VH h;
+  std::memcpy(&h, p, sizeof h);
+  return (VF)(__builtin_convertvector(h, VI) << 16);
+}
+inline void StoreV(float* p, VF v) { std::memcpy(p, &v, sizeof v); }
+inline VF Splat(float s) { return VF{} + s; }
+inline VF MaxV(VF a, VF b) { return a > b ? a : b; }
+inline VF MinV(VF a, VF b) { return a < b ? a : b; }
+
+// exp(x) to ~2 ulp: 2^n * e^r, n = round(x / ln2), |r| <= ln2 / 2, the Cephes polynomial.
+inline VF ExpV(VF x) {
+  x = MinV(MaxV(x, Splat(-87.0f)), Splat(87.0f));
+  const VF t = x * 1.44269504088896341f + 0.5f;
+  VI n = __builtin_convertvector(t, VI);  // truncates: floor(t) for t >= 0, one more below
+  n += (VI)(__builtin_convertvector(n, VF) > t);  // true is -1: floor(t) everywhere
+  const VF fn = __builtin_convertvector(n, VF);
+  VF r = x - fn * 0.693359375f;
+  r = r - fn * -2.12194440e-4f;
+  VF p = Splat(1.9875691500e-4f);
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * (r * r) + (r + 1.0f);
+  return p * (VF)((n + 127) << 23);
+}
+
+inline VF SigmoidPV(VF z) { return 1.0f / (1.0f + ExpV(-z)); }
+inline VF TanhPV(VF z) { return 1.0f - 2.0f / (1.0f + ExpV(z + z)); }
+
+inline VF ActV(VF v, int act) {
+  if (act == kRelu) return MaxV(v, VF{});
+  if (act == kTanh) return TanhPV(v);
+  return v;
+}
+inline float ActS(float v, int act) {
+  return act == kRelu ? std::max(v, 0.0f) : (act == kTanh ? std::tanh(v) : v);
+}
+
+inline float WeightF(float w) { return w; }
+inline float WeightF(uint16_t h) {
+  const uint32_t u = static_cast<uint32_t>(h) << 16;
+  float f;
+  std::memcpy(&f, &u, 4);
+  return f;
+}
+
+// R rows x NV vectors of c = act(bias + a @ w) from column j0: broadcasts of a meet weight
+// vectors loaded once per k for all R rows.
+template <int R, int NV, typename W>
+inline void TileP(const float* a, int64_t lda, const W* w, int64_t ldw, const float* bias,
+                  int64_t k_dim, int64_t j0, float* c, int64_t ldc, int act) {
+  VF acc[R][NV];
+  for (int v = 0; v < NV; ++v) {
+    const VF b = LoadV(bias + j0 + kLanes * v);
+    for (int r = 0; r < R; ++r) acc[r][v] = b;
+  }
+  const W* wj = w + j0;
+  for (int64_t k = 0; k < k_dim; ++k) {
+    VF wv[NV];
+    for (int v = 0; v < NV; ++v) wv[v] = LoadV(wj + k * ldw + kLanes * v);
+    for (int r = 0; r < R; ++r) {
+      const VF av = Splat(a[r * lda + k]);
+      for (int v = 0; v < NV; ++v) acc[r][v] = av * wv[v] + acc[r][v];
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < NV; ++v) StoreV(c + r * ldc + j0 + kLanes * v, ActV(acc[r][v], act));
+}
+
+// R rows (R <= 4) over all n_dim columns: blocks of 12 / R vectors, then single vectors,
+// then a scalar tail for columns past the last full vector.
+template <int R, typename W>
+void RowsP(const float* a, int64_t lda, const W* w, const float* bias, int64_t k_dim,
+           int64_t n_dim, float* c, int64_t ldc, int act) {
+  constexpr int kNv = R == 1 ? 8 : 12 / R;  // one row: 8 accumulators hide the FMA latency
+  constexpr int64_t kBlock = kNv * kLanes;
+  int64_t j0 = 0;
+  for (; j0 + kBlock <= n_dim; j0 += kBlock)
+    TileP<R, kNv>(a, lda, w, n_dim, bias, k_dim, j0, c, ldc, act);
+  for (; j0 + kLanes <= n_dim; j0 += kLanes)
+    TileP<R, 1>(a, lda, w, n_dim, bias, k_dim, j0, c, ldc, act);
+  for (int r = 0; r < R; ++r)
+    for (int64_t j = j0; j < n_dim; ++j) {
+      float s = bias[j];
+      for (int64_t k = 0; k < k_dim; ++k) s += a[r * lda + k] * WeightF(w[k * n_dim + j]);
+      c[r * ldc + j] = ActS(s, act);
+    }
+}
+
+#endif
+
 #ifdef __AVX512F__
 // 16 weights as f32, from f32 or bf16 storage (bf16 = the high half of an f32).
 inline __m512 LoadW(__mmask16 m, const float* p) { return _mm512_maskz_loadu_ps(m, p); }
@@ -274,21 +389,14 @@ void GemmTile(const float* a, int64_t lda, const float* w, const float* bias, in
       _mm512_mask_storeu_ps(c + r * ldc + j0 + 16, m1, acc1[r]);
     }
   }
-#else
-  for (int r = 0; r < R; ++r) {
-    float* cr = c + r * ldc;
-    for (int64_t j = 0; j < n_dim; ++j) cr[j] = bias[j];
-    for (int64_t k = 0; k < k_dim; ++k) {
-      const float av = a[r * lda + k];
-      for (int64_t j = 0; j < n_dim; ++j) cr[j] += av * w[k * n_dim + j];
-    }
-    if (act == kRelu)
-      for (int64_t j = 0; j < n_dim; ++j) cr[j] = std::max(cr[j], 0.0f);
-  }
-#endif
   if (act == kTanh)
     for (int r = 0; r < R; ++r)
       for (int64_t j = 0; j < n_dim; ++j) c[r * ldc + j] = std::tanh(c[r * ldc + j]);
+#else
+  constexpr int kRows = R < 4 ? R : 4;
+  for (int r0 = 0; r0 < R; r0 += kRows)
+    RowsP<kRows>(a + r0 * lda, lda, w, bias, k_dim, n_dim, c + r0 * ldc, ldc, act);
+#endif
 }
 
 // All rows: tiles of 8, the remainder one row at a time.
@@ -311,6 +419,70 @@ void Gemm(const float* a, int64_t lda, int64_t rows, const float* w, const float
   for (; r < rows; ++r) GemmTile<1>(a + r * lda, lda, w, bias, k_dim, n_dim, c + r * ldc, ldc, act);
 #endif
 }
+
+// The MLPs' output layer: y = tanh(b + h @ w) for `rows` rows of h (row stride ldh), w (k,
+// out). The usual 16 -> 1 as 16 rows at a time (a dot per row, one vector tanh), else Gemm.
+void OutputLayer(const float* h, int64_t ldh, int64_t rows, int64_t k, int64_t out,
+                 const float* w, const float* b, float* y) {
+#ifdef __AVX512F__
+  if (out == 1 && k <= 16) {
+    const __mmask16 m = static_cast<__mmask16>((1u << k) - 1);
+    const __m512 wv = _mm512_maskz_loadu_ps(m, w);
+    for (int64_t r0 = 0; r0 < rows; r0 += 16) {
+      const int64_t n = std::min<int64_t>(16, rows - r0);
+      alignas(64) float dots[16] = {};
+      for (int64_t r = 0; r < n; ++r)
+        dots[r] = _mm512_reduce_add_ps(_mm512_mul_ps(_mm512_maskz_loadu_ps(m, h + (r0 + r) * ldh),
+                                                     wv));
+      const __m512 v = TanhV(_mm512_add_ps(_mm512_load_ps(dots), _mm512_set1_ps(b[0])));
+      _mm512_mask_storeu_ps(y + r0, static_cast<__mmask16>((1u << n) - 1), v);
+    }
+    return;
+  }
+#else
+  if (out == 1) {
+    for (int64_t r0 = 0; r0 < rows; r0 += kLanes) {
+      const int64_t n = std::min<int64_t>(kLanes, rows - r0);
+      alignas(64) float dots[kLanes] = {};
+      for (int64_t r = 0; r < n; ++r) {
+        const float* hr = h + (r0 + r) * ldh;
+        VF acc{};
+        int64_t j = 0;
+        for (; j + kLanes <= k; j += kLanes) acc = LoadV(hr + j) * LoadV(w + j) + acc;
+        float s = b[0];
+        for (int l = 0; l < kLanes; ++l) s += acc[l];
+        for (; j < k; ++j) s += hr[j] * w[j];
+        dots[r] = s;
+      }
+      const VF v = TanhPV(LoadV(dots));
+      for (int64_t r = 0; r < n; ++r) y[r0 + r] = v[r];
+    }
+    return;
+  }
+#endif
+  Gemm(h, ldh, rows, w, b, k, out, y, out, kTanh);
+}
+
+#ifdef JEXO_PORTABLE_SIMD
+// One direction's gate pre-activations of one step: z = p + h @ w, w (H, 4H), in column
+// blocks of NV vectors (8 accumulators: two FMA ports x four cycles of latency in flight;
+// the broadcast of h[k] and the weight loads are memory operands of the FMAs).
+template <int H>
+inline void RecurrentStepP(const float* p, const float* w, const float* h, float* z) {
+  constexpr int kG4 = 4 * H, kVecs = kG4 / kLanes, kNv = kVecs < 8 ? kVecs : 8;
+  static_assert(kVecs % kNv == 0, "4H must be a multiple of the block");
+  for (int j0 = 0; j0 < kG4; j0 += kNv * kLanes) {
+    VF acc[kNv];
+    for (int v = 0; v < kNv; ++v) acc[v] = LoadV(p + j0 + kLanes * v);
+    for (int k = 0; k < H; ++k) {
+      const VF hk = Splat(h[k]);
+      const float* wk = w + k * kG4 + j0;
+      for (int v = 0; v < kNv; ++v) acc[v] = hk * LoadV(wk + kLanes * v) + acc[v];
+    }
+    for (int v = 0; v < kNv; ++v) StoreV(z + j0 + kLanes * v, acc[v]);
+  }
+}
+#endif
 
 // Both directions of one bidirectional layer over T steps, interleaved so that one
 // direction's gates overlap the other's matvec (a lone step is latency-bound). proj
@@ -344,6 +516,11 @@ void Recurrence(const float* proj, const float* w_rec, int64_t steps, float* y, 
       for (int d = 0; d < 2; ++d)
         for (int v = 0; v < kV; ++v) _mm512_storeu_ps(zs[d] + 16 * v, acc[d][v]);
     } else
+#elif defined(JEXO_PORTABLE_SIMD)
+    if constexpr (H > 0 && (4 * H) % kLanes == 0) {
+      for (int d = 0; d < 2; ++d)
+        RecurrentStepP<H>(proj + (d * steps + ts[d]) * g4, w_rec + d * H * g4, hs[d], zs[d]);
+    } else
 #endif
     {
       for (int d = 0; d < 2; ++d) {
@@ -366,6 +543,16 @@ void Recurrence(const float* proj, const float* w_rec, int64_t steps, float* y, 
         _mm512_storeu_ps(c + j, cj);
         _mm512_storeu_ps(h + j, _mm512_mul_ps(o, TanhV(cj)));
       }
+#elif defined(JEXO_PORTABLE_SIMD)
+      for (; j + kLanes <= hidden; j += kLanes) {
+        const VF i = SigmoidPV(LoadV(z + j));
+        const VF f = SigmoidPV(LoadV(z + hidden + j));
+        const VF g = TanhPV(LoadV(z + 2 * hidden + j));
+        const VF o = SigmoidPV(LoadV(z + 3 * hidden + j));
+        const VF cj = f * LoadV(c + j) + i * g;
+        StoreV(c + j, cj);
+        StoreV(h + j, o * TanhPV(cj));
+      }
 #endif
       for (; j < hidden; ++j) {
         const float i = Sigmoid(z[j]);
@@ -383,8 +570,10 @@ void Recurrence(const float* proj, const float* w_rec, int64_t steps, float* y, 
 void RunRecurrence(const float* proj, const float* w_rec, int64_t steps, float* y, int64_t ldy,
                    int64_t hidden) {
   switch (hidden) {
+    case 8: return Recurrence<8>(proj, w_rec, steps, y, ldy, hidden);
     case 16: return Recurrence<16>(proj, w_rec, steps, y, ldy, hidden);
     case 32: return Recurrence<32>(proj, w_rec, steps, y, ldy, hidden);
+    case 64: return Recurrence<64>(proj, w_rec, steps, y, ldy, hidden);
     default: return Recurrence<0>(proj, w_rec, steps, y, ldy, hidden);
   }
 }
@@ -416,29 +605,43 @@ ffi::Error BiLstmImpl(ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w_in,
   return ffi::Error::Success();
 }
 
-ffi::Error MlpImpl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers,
-                   ffi::ResultBuffer<ffi::F32> y) {
+// The operands of a jexo_mlp call: x (Gx, N, I), then (w (G, in, out), b (G, out)) pairs.
+struct MlpArgs {
+  int64_t gx = 0, rows = 0, in = 0, heads = -1;
+  std::vector<int64_t> widths;  // in, out_0, out_1, ...
+  std::vector<const float*> ws, bs;
+};
+
+ffi::Error ParseMlp(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers, MlpArgs& m) {
   const auto xd = x.dimensions();
   if (xd.size() != 3 || layers.size() < 2 || layers.size() % 2 != 0)
     return ffi::Error::InvalidArgument("jexo_mlp: want x (Gx, N, I) and (w, b) pairs");
-  const int64_t gx = xd[0], rows = xd[1], in = xd[2];
-  std::vector<const float*> ws, bs;
-  std::vector<int64_t> widths = {in};
-  int64_t heads = -1;
+  m.gx = xd[0], m.rows = xd[1], m.in = xd[2];
+  m.widths = {m.in};
   for (size_t l = 0; l < layers.size(); l += 2) {
     auto w = layers.get<ffi::Buffer<ffi::F32>>(l);
     auto bb = layers.get<ffi::Buffer<ffi::F32>>(l + 1);
     if (!w.has_value() || !bb.has_value())
       return ffi::Error::InvalidArgument("jexo_mlp: weights must be float32");
     const auto wd = w->dimensions();
-    if (wd.size() != 3 || wd[1] != widths.back() || (heads >= 0 && wd[0] != heads))
+    if (wd.size() != 3 || wd[1] != m.widths.back() || (m.heads >= 0 && wd[0] != m.heads))
       return ffi::Error::InvalidArgument("jexo_mlp: layer shapes do not chain");
-    heads = wd[0];
-    widths.push_back(wd[2]);
-    ws.push_back(w->typed_data());
-    bs.push_back(bb->typed_data());
+    m.heads = wd[0];
+    m.widths.push_back(wd[2]);
+    m.ws.push_back(w->typed_data());
+    m.bs.push_back(bb->typed_data());
   }
-  if (gx != 1 && gx != heads) return ffi::Error::InvalidArgument("jexo_mlp: bad x heads");
+  if (m.gx != 1 && m.gx != m.heads) return ffi::Error::InvalidArgument("jexo_mlp: bad x heads");
+  return ffi::Error::Success();
+}
+
+ffi::Error MlpImpl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers,
+                   ffi::ResultBuffer<ffi::F32> y) {
+  MlpArgs m;
+  if (auto err = ParseMlp(x, layers, m); !err.success()) return err;
+  const int64_t gx = m.gx, rows = m.rows, in = m.in, heads = m.heads;
+  const std::vector<int64_t>& widths = m.widths;
+  const std::vector<const float*>&ws = m.ws, &bs = m.bs;
   const int64_t n_layers = static_cast<int64_t>(ws.size());
   const int64_t widest = *std::max_element(widths.begin() + 1, widths.end());
   const int64_t out = widths.back();
@@ -458,8 +661,11 @@ ffi::Error MlpImpl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers,
       const bool last = l == n_layers - 1;
       float* dst = last ? yp + (g * rows + r0) * out : buf.data() + (l % 2) * kTile * widest;
       const int64_t ldd = last ? out : n_dim;
-      Gemm(cur, ld, n, ws[l] + g * k_dim * n_dim, bs[l] + g * n_dim, k_dim, n_dim, dst, ldd,
-           last ? kTanh : kRelu);
+      if (last)
+        OutputLayer(cur, ld, n, k_dim, n_dim, ws[l] + g * k_dim * n_dim, bs[l] + g * n_dim, dst);
+      else
+        Gemm(cur, ld, n, ws[l] + g * k_dim * n_dim, bs[l] + g * n_dim, k_dim, n_dim, dst, ldd,
+             kRelu);
       cur = dst;
       ld = ldd;
     }
@@ -493,11 +699,7 @@ void GemvRowBf16(const float* a, const uint16_t* w, const float* bias, int64_t k
 #ifdef __AVX512F__
   GemvRowT(a, w, bias, k_dim, n_dim, c, act);
 #else
-  for (int64_t j = 0; j < n_dim; ++j) {
-    float s = bias[j];
-    for (int64_t k = 0; k < k_dim; ++k) s += a[k] * FromBf16(w[k * n_dim + j]);
-    c[j] = act == kRelu ? std::max(s, 0.0f) : (act == kTanh ? std::tanh(s) : s);
-  }
+  RowsP<1>(a, k_dim, w, bias, k_dim, n_dim, c, n_dim, act);
 #endif
 }
 
@@ -506,9 +708,293 @@ void Gemv(const float* a, const float* w, const float* bias, int64_t k_dim, int6
 #ifdef __AVX512F__
   GemvRow(a, w, bias, k_dim, n_dim, c, act);
 #else
-  GemmTile<1>(a, k_dim, w, bias, k_dim, n_dim, c, n_dim, act);
+  RowsP<1>(a, k_dim, w, bias, k_dim, n_dim, c, n_dim, act);
 #endif
 }
+
+// ---- AVX512-BF16 dot products (vdpbf16ps): the "fast" numerics without AMX ----------------
+// One vdpbf16ps multiplies 16 pairs of bf16 and adds them to 16 f32 lanes: 32 products per
+// instruction, twice the f32 FMA's. B operands are packed in pairs of K rows, (Kp / 2, Np,
+// 2), so that one 32-bit broadcast of A's pair (a[k], a[k+1]) meets 16 columns. Weights are
+// packed per work item from the f32 params (a few % of the item's time), activations are
+// written as bf16 rows by the layer before, sums and gates stay f32.
+inline int64_t RoundUp(int64_t v, int64_t m) { return (v + m - 1) / m * m; }
+
+#ifdef __AVX512F__
+inline __mmask16 Mask16(int64_t left) {
+  return left >= 16 ? 0xFFFF : (left <= 0 ? 0 : static_cast<__mmask16>((1u << left) - 1));
+}
+#endif
+
+#ifdef __AVX512BF16__
+#define JEXO_BF16_DOT 1
+
+// w (K, N) f32 -> pairs (kp / 2, Np, 2) bf16, zero padded: kp (even, >= K) given, Np = N up
+// to 16. (AMX tiles want kp up to 32, the dot products up to 2.)
+void PackVnni(const float* w, int64_t k_dim, int64_t n_dim, int64_t kp, uint16_t* out) {
+  const int64_t np = RoundUp(n_dim, 16);
+  alignas(64) static const uint16_t kIdx[32] = {0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21,
+                                                6, 22, 7, 23, 8, 24, 9, 25, 10, 26, 11, 27,
+                                                12, 28, 13, 29, 14, 30, 15, 31};
+  const __m512i idx = _mm512_load_si512(kIdx);
+  for (int64_t k = 0; k < kp; k += 2)
+    for (int64_t j = 0; j < np; j += 16) {
+      const __mmask16 m = Mask16(n_dim - j);
+      const __m512 r0 = k < k_dim ? _mm512_maskz_loadu_ps(m, w + k * n_dim + j)
+                                  : _mm512_setzero_ps();
+      const __m512 r1 = k + 1 < k_dim ? _mm512_maskz_loadu_ps(m, w + (k + 1) * n_dim + j)
+                                      : _mm512_setzero_ps();
+      const __m512i both = (__m512i)_mm512_cvtne2ps_pbh(r1, r0);  // words: row k, row k+1
+      _mm512_storeu_si512(out + (k / 2) * np * 2 + j * 2, _mm512_permutexvar_epi16(idx, both));
+    }
+}
+
+inline __m512i BroadcastPair(const uint16_t* p) {
+  int32_t v;
+  std::memcpy(&v, p, 4);
+  return _mm512_set1_epi32(v);
+}
+
+// f32 rows (rows, n) -> bf16 rows (rows, ldo), columns n..ldo-1 zero.
+void RowsToBf16(const float* x, int64_t rows, int64_t n, int64_t ld_in, uint16_t* out,
+                int64_t ldo) {
+  for (int64_t r = 0; r < rows; ++r)
+    for (int64_t j = 0; j < ldo; j += 16) {
+      const __m512 v = _mm512_maskz_loadu_ps(Mask16(n - j), x + r * ld_in + j);
+      _mm256_mask_storeu_epi16(out + r * ldo + j, Mask16(ldo - j),
+                               (__m256i)_mm512_cvtneps_pbh(v));
+    }
+}
+
+// R rows x NV 16-column vectors of c = act(bias + a @ w): a bf16 rows (stride lda), w packed
+// pairs from column j0 on. Writes f32 (cf, ldc) and/or bf16 rows (cb, ldb: columns up to
+// the next even count, the pad zero) where not null.
+template <int R, int NV>
+void DotBlock(const uint16_t* a, int64_t lda, const uint16_t* w, int64_t np, int64_t kp,
+              int64_t j0, int64_t n_dim, const float* bias, int act, float* cf, int64_t ldc,
+              uint16_t* cb, int64_t ldb) {
+  __m512 acc[R][NV];
+  __mmask16 m[NV];
+  for (int v = 0; v < NV; ++v) {
+    m[v] = Mask16(n_dim - j0 - 16 * v);
+    const __m512 b = _mm512_maskz_loadu_ps(m[v], bias + j0 + 16 * v);
+    for (int r = 0; r < R; ++r) acc[r][v] = b;
+  }
+  const uint16_t* wj = w + j0 * 2;
+  for (int64_t p = 0; p < kp / 2; ++p) {
+    __m512bh wv[NV];
+    for (int v = 0; v < NV; ++v)
+      wv[v] = (__m512bh)_mm512_loadu_si512(wj + (p * np + 16 * v) * 2);
+    for (int r = 0; r < R; ++r) {
+      const __m512bh av = (__m512bh)BroadcastPair(a + r * lda + 2 * p);
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_dpbf16_ps(acc[r][v], av, wv[v]);
+    }
+  }
+  const int64_t even = RoundUp(n_dim, 2);
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < NV; ++v) {
+      __m512 z = acc[r][v];
+      if (act == kRelu) z = _mm512_max_ps(z, _mm512_setzero_ps());
+      const int64_t col = j0 + 16 * v;
+      if (cf != nullptr) _mm512_mask_storeu_ps(cf + r * ldc + col, m[v], z);
+      if (cb != nullptr)
+        _mm256_mask_storeu_epi16(cb + r * ldb + col, Mask16(even - col),
+                                 (__m256i)_mm512_cvtneps_pbh(z));
+    }
+}
+
+template <int NV>
+void DotRows(const uint16_t* a, int64_t lda, int64_t rows, const uint16_t* w, int64_t np,
+             int64_t kp, int64_t j0, int64_t n_dim, const float* bias, int act, float* cf,
+             int64_t ldc, uint16_t* cb, int64_t ldb) {
+  constexpr int kR = 6;  // 6 rows x 4 vectors = 24 accumulators, 10 loads per 24 products
+  int64_t r = 0;
+  for (; r + kR <= rows; r += kR)
+    DotBlock<kR, NV>(a + r * lda, lda, w, np, kp, j0, n_dim, bias, act,
+                     cf ? cf + r * ldc : cf, ldc, cb ? cb + r * ldb : cb, ldb);
+  const uint16_t* ar = a + r * lda;
+  float* cfr = cf ? cf + r * ldc : cf;
+  uint16_t* cbr = cb ? cb + r * ldb : cb;
+  switch (rows - r) {
+    case 5: return DotBlock<5, NV>(ar, lda, w, np, kp, j0, n_dim, bias, act, cfr, ldc, cbr, ldb);
+    case 4: return DotBlock<4, NV>(ar, lda, w, np, kp, j0, n_dim, bias, act, cfr, ldc, cbr, ldb);
+    case 3: return DotBlock<3, NV>(ar, lda, w, np, kp, j0, n_dim, bias, act, cfr, ldc, cbr, ldb);
+    case 2: return DotBlock<2, NV>(ar, lda, w, np, kp, j0, n_dim, bias, act, cfr, ldc, cbr, ldb);
+    case 1: return DotBlock<1, NV>(ar, lda, w, np, kp, j0, n_dim, bias, act, cfr, ldc, cbr, ldb);
+    default: return;
+  }
+}
+
+// c = act(bias + a @ w) for all rows: a bf16 (rows, kp) stride lda, w packed by PackVnni.
+void DotGemm(const uint16_t* a, int64_t lda, int64_t rows, const uint16_t* w, int64_t kp,
+             int64_t n_dim, const float* bias, int act, float* cf, int64_t ldc, uint16_t* cb,
+             int64_t ldb) {
+  const int64_t np = RoundUp(n_dim, 16);
+  for (int64_t j0 = 0; j0 < np; j0 += 64) {
+    switch (std::min<int64_t>(4, (np - j0) / 16)) {
+      case 4: DotRows<4>(a, lda, rows, w, np, kp, j0, n_dim, bias, act, cf, ldc, cb, ldb); break;
+      case 3: DotRows<3>(a, lda, rows, w, np, kp, j0, n_dim, bias, act, cf, ldc, cb, ldb); break;
+      case 2: DotRows<2>(a, lda, rows, w, np, kp, j0, n_dim, bias, act, cf, ldc, cb, ldb); break;
+      default: DotRows<1>(a, lda, rows, w, np, kp, j0, n_dim, bias, act, cf, ldc, cb, ldb);
+    }
+  }
+}
+
+// The MLP of net g on `rows` rows with bf16 dot products: xb bf16 rows (rows, RoundUp(in,
+// 2)); all layers but the last through bf16 activations, the last hidden layer's output and
+// the last layer (N -> out, tanh) in f32.
+void MlpRowsBf16(const uint16_t* xb, int64_t rows, const std::vector<int64_t>& widths,
+                 const std::vector<const float*>& ws, const std::vector<const float*>& bs,
+                 int64_t g, float* y) {
+  const int64_t layers = static_cast<int64_t>(ws.size());
+  thread_local std::vector<uint16_t> packed, abuf;
+  thread_local std::vector<float> last;
+  std::vector<int64_t> offsets(layers, 0);
+  int64_t total = 0, widest = 2;
+  for (int64_t l = 0; l + 1 < layers; ++l) {
+    offsets[l] = total;
+    total += RoundUp(widths[l], 2) * RoundUp(widths[l + 1], 16);
+    widest = std::max(widest, RoundUp(widths[l + 1], 16));
+  }
+  constexpr int64_t kRows = 48;  // rows through all layers at a time: activations stay in L1
+  packed.resize(total);
+  abuf.resize(2 * kRows * widest);
+  last.resize(kRows * widest);
+  for (int64_t l = 0; l + 1 < layers; ++l)
+    PackVnni(ws[l] + g * widths[l] * widths[l + 1], widths[l], widths[l + 1],
+             RoundUp(widths[l], 2), packed.data() + offsets[l]);
+  const int64_t out = widths[layers], k_last = widths[layers - 1];
+  for (int64_t r0 = 0; r0 < rows; r0 += kRows) {
+    const int64_t n = std::min(kRows, rows - r0);
+    const uint16_t* a = xb + r0 * RoundUp(widths[0], 2);
+    for (int64_t l = 0; l + 1 < layers; ++l) {
+      const int64_t kp = RoundUp(widths[l], 2), ldo = RoundUp(widths[l + 1], 2);
+      const bool to_last = l + 2 == layers;
+      uint16_t* next = abuf.data() + (l % 2) * kRows * widest;
+      DotGemm(a, kp, n, packed.data() + offsets[l], kp, widths[l + 1],
+              bs[l] + g * widths[l + 1], kRelu, to_last ? last.data() : nullptr, k_last,
+              to_last ? nullptr : next, ldo);
+      a = next;
+    }
+    OutputLayer(last.data(), k_last, n, k_last, out, ws[layers - 1] + g * k_last * out,
+                bs[layers - 1] + g * out, y + r0 * out);
+  }
+}
+
+// Both directions of one bidirectional layer with bf16 dot products: proj (2, T, 4H) f32
+// (bias + input projection), wp[d] direction d's packed recurrent kernel (H / 2, 4H, 2).
+// Direction d's h_t goes to yf[t * ldy + d * H] (f32) and/or yb (bf16) where not null.
+template <int H>
+void RecurrenceBf16(const float* proj, const uint16_t* const* wp, int64_t steps, float* yf,
+                    uint16_t* yb, int64_t ldy) {
+  constexpr int kG4 = 4 * H, kV = kG4 / 16, kHV = H / 16;
+  alignas(64) uint16_t hb[2][H] = {};
+  __m512 c[2][kHV];
+  for (int d = 0; d < 2; ++d)
+    for (int j = 0; j < kHV; ++j) c[d][j] = _mm512_setzero_ps();
+  for (int64_t s = 0; s < steps; ++s) {
+    const int64_t ts[2] = {s, steps - 1 - s};
+    __m512 acc[2][kV];
+    for (int d = 0; d < 2; ++d)
+      for (int v = 0; v < kV; ++v)
+        acc[d][v] = _mm512_loadu_ps(proj + (d * steps + ts[d]) * kG4 + 16 * v);
+    for (int p = 0; p < H / 2; ++p)
+      for (int d = 0; d < 2; ++d) {
+        const __m512bh hv = (__m512bh)BroadcastPair(hb[d] + 2 * p);
+        const uint16_t* wr = wp[d] + p * kG4 * 2;
+        for (int v = 0; v < kV; ++v)
+          acc[d][v] = _mm512_dpbf16_ps(acc[d][v], hv,
+                                       (__m512bh)_mm512_loadu_si512(wr + 32 * v));
+      }
+    for (int d = 0; d < 2; ++d)
+      for (int j = 0; j < kHV; ++j) {
+        const __m512 i = SigmoidV(acc[d][j]);
+        const __m512 f = SigmoidV(acc[d][kHV + j]);
+        const __m512 g = TanhV(acc[d][2 * kHV + j]);
+        const __m512 o = SigmoidV(acc[d][3 * kHV + j]);
+        c[d][j] = _mm512_fmadd_ps(f, c[d][j], _mm512_mul_ps(i, g));
+        const __m512 h = _mm512_mul_ps(o, TanhV(c[d][j]));
+        const __m256i hbv = (__m256i)_mm512_cvtneps_pbh(h);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(hb[d] + 16 * j), hbv);
+        if (yf != nullptr) _mm512_storeu_ps(yf + ts[d] * ldy + d * H + 16 * j, h);
+        if (yb != nullptr)
+          _mm256_storeu_si256(reinterpret_cast<__m256i*>(yb + ts[d] * ldy + d * H + 16 * j),
+                              hbv);
+      }
+  }
+}
+
+bool RecurrenceBf16Supported(int64_t hidden) {
+  return hidden == 16 || hidden == 32 || hidden == 64;
+}
+
+void RunRecurrenceBf16(const float* proj, const uint16_t* const* wp, int64_t steps, float* yf,
+                       uint16_t* yb, int64_t ldy, int64_t hidden) {
+  switch (hidden) {
+    case 16: return RecurrenceBf16<16>(proj, wp, steps, yf, yb, ldy);
+    case 32: return RecurrenceBf16<32>(proj, wp, steps, yf, yb, ldy);
+    default: return RecurrenceBf16<64>(proj, wp, steps, yf, yb, ldy);
+  }
+}
+
+// Pairs per direction of a bi-LSTM layer's packed kernels: the input kernel's (I up to even)
+// then the recurrent kernel's (jexo.models.fused.pack_lstm, the "fast" prepared params).
+inline int64_t LstmPairs(int64_t in, int64_t hidden) { return RoundUp(in, 2) / 2 + hidden / 2; }
+
+// Head g's packed bi-LSTM layer: direction d's (LstmPairs, 4H, 2) bf16 block from pre (packed
+// once by prepare_params), or packed now from the f32 kernels into `scratch`.
+const uint16_t* LayerPacked(const uint16_t* pre, const float* w_in, const float* w_rec,
+                            int64_t g, int64_t in, int64_t hidden, std::vector<uint16_t>& scratch) {
+  const int64_t g4 = 4 * hidden, per_dir = LstmPairs(in, hidden) * g4 * 2;
+  if (pre != nullptr) return pre + g * 2 * per_dir;
+  scratch.resize(2 * per_dir);
+  for (int64_t d = 0; d < 2; ++d) {
+    uint16_t* dst = scratch.data() + d * per_dir;
+    PackVnni(w_in + (2 * g + d) * in * g4, in, g4, RoundUp(in, 2), dst);
+    PackVnni(w_rec + (2 * g + d) * hidden * g4, hidden, g4, hidden,
+             dst + RoundUp(in, 2) / 2 * g4 * 2);
+  }
+  return scratch.data();
+}
+
+// One bi-LSTM layer on a sequence of bf16 rows xb (T, RoundUp(I, 2)): the input projection of
+// both directions (one dot-product GEMM each), then the recurrence.
+void BiLstmLayerBf16(const uint16_t* xb, int64_t steps, int64_t in, const uint16_t* packed,
+                     const float* b, int64_t g, int64_t hidden, float* proj, float* yf,
+                     uint16_t* yb) {
+  const int64_t g4 = 4 * hidden, kp = RoundUp(in, 2), per_dir = LstmPairs(in, hidden) * g4 * 2;
+  const uint16_t* rec[2];
+  for (int64_t d = 0; d < 2; ++d) {
+    const uint16_t* wd = packed + d * per_dir;
+    DotGemm(xb, kp, steps, wd, kp, g4, b + (2 * g + d) * g4, kNone, proj + d * steps * g4, g4,
+            nullptr, 0);
+    rec[d] = wd + kp / 2 * g4 * 2;
+  }
+  RunRecurrenceBf16(proj, rec, steps, yf, yb, 2 * hidden, hidden);
+}
+
+// Head g's two bi-LSTM layers on `windows` windows x (T, C) with bf16 dot products; y2 (per
+// window T x 2H, f32) for the dense layer. pre1/pre2: the prepared packed kernels or null.
+void FemLstmsBf16(const float* x, int64_t windows, int64_t steps, int64_t in,
+                  const float* w_in1, const float* w_rec1, const float* b1, const float* w_in2,
+                  const float* w_rec2, const float* b2, const uint16_t* pre1,
+                  const uint16_t* pre2, int64_t g, int64_t hidden, float* y2) {
+  const int64_t g4 = 4 * hidden, kp1 = RoundUp(in, 2);
+  thread_local std::vector<uint16_t> scratch1, scratch2, xb, y1;
+  thread_local std::vector<float> proj;
+  const uint16_t* l1 = LayerPacked(pre1, w_in1, w_rec1, g, in, hidden, scratch1);
+  const uint16_t* l2 = LayerPacked(pre2, w_in2, w_rec2, g, 2 * hidden, hidden, scratch2);
+  xb.resize(steps * kp1);
+  y1.resize(steps * 2 * hidden);
+  proj.resize(2 * steps * g4);
+  for (int64_t w = 0; w < windows; ++w) {
+    RowsToBf16(x + w * steps * in, steps, in, in, xb.data(), kp1);
+    BiLstmLayerBf16(xb.data(), steps, in, l1, b1, g, hidden, proj.data(), nullptr, y1.data());
+    BiLstmLayerBf16(y1.data(), steps, 2 * hidden, l2, b2, g, hidden, proj.data(),
+                    y2 + w * steps * 2 * hidden, nullptr);
+  }
+}
+#endif  // __AVX512BF16__
 
 // One bidirectional layer of head g on one sequence x (T, I): y (T, 2H). proj: 2 T 4H scratch.
 void BiLstmHead(const float* x, int64_t steps, int64_t in, const float* w_in,
@@ -523,13 +1009,16 @@ void BiLstmHead(const float* x, int64_t steps, int64_t in, const float* w_in,
 
 // The whole paper FEM head in one work item: bi-LSTM -> bi-LSTM -> flatten -> dense ReLU ->
 // dense tanh. x (B, T, C) windows; weights as jexo_bilstm/jexo_mlp with G heads; the dense
-// kernel (G, T 2H, D) in f32 or bf16 -> y (B, G, O). Items are (head, window) pairs.
+// kernel (G, T 2H, D) in f32 or bf16 -> y (B, G, O). Items are (head, block of windows)
+// pairs. `reduced` = 1 (the "fast" impl): the bi-LSTMs on bf16 dot products where the CPU
+// has them (AVX512-BF16), f32 elsewhere.
 ffi::Error FemImpl(ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w_in1,
                    ffi::Buffer<ffi::F32> w_rec1, ffi::Buffer<ffi::F32> b1,
                    ffi::Buffer<ffi::F32> w_in2, ffi::Buffer<ffi::F32> w_rec2,
                    ffi::Buffer<ffi::F32> b2, ffi::AnyBuffer w_dense,
                    ffi::Buffer<ffi::F32> b_dense, ffi::Buffer<ffi::F32> w_out,
-                   ffi::Buffer<ffi::F32> b_out, ffi::ResultBuffer<ffi::F32> y) {
+                   ffi::Buffer<ffi::F32> b_out, ffi::AnyBuffer packed1,
+                   ffi::AnyBuffer packed2, ffi::ResultBuffer<ffi::F32> y, int64_t reduced) {
   const auto xd = x.dimensions();
   const auto r1 = w_rec1.dimensions();
   const auto dd = w_dense.dimensions();
@@ -548,27 +1037,57 @@ ffi::Error FemImpl(ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w_in1,
     return ffi::Error::InvalidArgument("jexo_fem: dense kernel must be float32 or bfloat16");
   const float* xp = x.typed_data();
   float* yp = y->typed_data();
-  ParallelFor(heads * batch, [&](int64_t item) {
-    const int64_t g = item / batch, bi = item % batch;
+  // packed1/2: prepare_params' bf16 kernels (G, 2, LstmPairs, 4H, 2), or empty (pack here).
+  const bool prepacked = packed1.element_count() > 0 && packed2.element_count() > 0;
+  if (prepacked && (packed1.element_type() != ffi::DataType::BF16 ||
+                    packed2.element_type() != ffi::DataType::BF16 ||
+                    packed1.element_count() != heads * 2 * ((in + 1) / 2 + hidden / 2) * g4 * 2 ||
+                    packed2.element_count() != heads * 2 * (hidden + hidden / 2) * g4 * 2))
+    return ffi::Error::InvalidArgument("jexo_fem: packed bi-LSTM kernels of the wrong shape");
+#ifdef JEXO_BF16_DOT
+  const bool dots = reduced != 0 && RecurrenceBf16Supported(hidden);
+  const uint16_t* pre1 = prepacked ? static_cast<const uint16_t*>(packed1.untyped_data()) : nullptr;
+  const uint16_t* pre2 = prepacked ? static_cast<const uint16_t*>(packed2.untyped_data()) : nullptr;
+#else
+  const bool dots = false;
+  (void)reduced;
+#endif
+  // A block of windows shares one packing of the head's kernels (bf16 dot products only).
+  const int64_t per_item = dots ? std::min<int64_t>(batch, 8) : 1;
+  const int64_t blocks = (batch + per_item - 1) / per_item;
+  ParallelFor(heads * blocks, [&](int64_t item) {
+    const int64_t g = item / blocks, b0 = (item % blocks) * per_item;
+    const int64_t nw = std::min(per_item, batch - b0);
     thread_local std::vector<float> buf;
-    buf.resize(2 * steps * g4 + 2 * steps * 2 * hidden + dense);
+    buf.resize(2 * steps * g4 + 2 * steps * 2 * hidden + dense + per_item * steps * 2 * hidden);
     float* proj = buf.data();
     float* y1 = proj + 2 * steps * g4;
-    float* y2 = y1 + steps * 2 * hidden;
-    float* hid = y2 + steps * 2 * hidden;
-    BiLstmHead(xp + bi * steps * in, steps, in, w_in1.typed_data(), w_rec1.typed_data(),
-               b1.typed_data(), g, hidden, proj, y1);
-    BiLstmHead(y1, steps, 2 * hidden, w_in2.typed_data(), w_rec2.typed_data(),
-               b2.typed_data(), g, hidden, proj, y2);
-    const float* bd = b_dense.typed_data() + g * dense;
-    if (bf16)
-      GemvRowBf16(y2, static_cast<const uint16_t*>(w_dense.untyped_data()) + g * flat * dense,
-                  bd, flat, dense, hid, kRelu);
-    else
-      Gemv(y2, static_cast<const float*>(w_dense.untyped_data()) + g * flat * dense, bd, flat,
-           dense, hid, kRelu);
-    Gemv(hid, w_out.typed_data() + g * dense * outs, b_out.typed_data() + g * outs, dense, outs,
-         yp + (bi * heads + g) * outs, kTanh);
+    float* hid = y1 + steps * 2 * hidden;
+    float* y2s = hid + dense;
+#ifdef JEXO_BF16_DOT
+    if (dots)
+      FemLstmsBf16(xp + b0 * steps * in, nw, steps, in, w_in1.typed_data(), w_rec1.typed_data(),
+                   b1.typed_data(), w_in2.typed_data(), w_rec2.typed_data(), b2.typed_data(),
+                   pre1, pre2, g, hidden, y2s);
+#endif
+    for (int64_t w = 0; w < nw; ++w) {
+      float* y2 = y2s + w * steps * 2 * hidden;
+      if (!dots) {
+        BiLstmHead(xp + (b0 + w) * steps * in, steps, in, w_in1.typed_data(),
+                   w_rec1.typed_data(), b1.typed_data(), g, hidden, proj, y1);
+        BiLstmHead(y1, steps, 2 * hidden, w_in2.typed_data(), w_rec2.typed_data(),
+                   b2.typed_data(), g, hidden, proj, y2);
+      }
+      const float* bd = b_dense.typed_data() + g * dense;
+      if (bf16)
+        GemvRowBf16(y2, static_cast<const uint16_t*>(w_dense.untyped_data()) + g * flat * dense,
+                    bd, flat, dense, hid, kRelu);
+      else
+        Gemv(y2, static_cast<const float*>(w_dense.untyped_data()) + g * flat * dense, bd,
+             flat, dense, hid, kRelu);
+      Gemv(hid, w_out.typed_data() + g * dense * outs, b_out.typed_data() + g * outs, dense,
+           outs, yp + ((b0 + w) * heads + g) * outs, kTanh);
+    }
   });
   return ffi::Error::Success();
 }
@@ -595,28 +1114,6 @@ struct TileConfig {
   uint16_t colsb[16] = {};
   uint8_t rows[16] = {};
 };
-
-inline int64_t RoundUp(int64_t v, int64_t m) { return (v + m - 1) / m * m; }
-
-// w (K, N) f32 -> VNNI bf16 (Kp / 2, Np, 2), zero padded: Kp = K up to 32, Np = N up to 16.
-void PackVnni(const float* w, int64_t k_dim, int64_t n_dim, uint16_t* out) {
-  const int64_t kp = RoundUp(k_dim, 32), np = RoundUp(n_dim, 16);
-  alignas(64) static const uint16_t kIdx[32] = {0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21,
-                                                6, 22, 7, 23, 8, 24, 9, 25, 10, 26, 11, 27,
-                                                12, 28, 13, 29, 14, 30, 15, 31};
-  const __m512i idx = _mm512_load_si512(kIdx);
-  for (int64_t k = 0; k < kp; k += 2)
-    for (int64_t j = 0; j < np; j += 16) {
-      const int64_t left = n_dim - j;
-      const __mmask16 m = left >= 16 ? 0xFFFF : static_cast<__mmask16>((1u << left) - 1);
-      const __m512 r0 = k < k_dim ? _mm512_maskz_loadu_ps(m, w + k * n_dim + j)
-                                  : _mm512_setzero_ps();
-      const __m512 r1 = k + 1 < k_dim ? _mm512_maskz_loadu_ps(m, w + (k + 1) * n_dim + j)
-                                      : _mm512_setzero_ps();
-      const __m512i both = (__m512i)_mm512_cvtne2ps_pbh(r1, r0);  // words: row k, row k+1
-      _mm512_storeu_si512(out + (k / 2) * np * 2 + j * 2, _mm512_permutexvar_epi16(idx, both));
-    }
-}
 
 // Two 16-row blocks (A tiles 4, 5) times NT 16-column tiles (B tiles 6, 7) -> C tiles
 // 0..3, the 2x2 register blocking: every A and B tile load feeds two products.
@@ -680,7 +1177,7 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
                 int64_t g, float* y) {
   const int64_t layers = static_cast<int64_t>(ws.size());
   thread_local std::vector<uint16_t> packed, abuf;
-  thread_local std::vector<float> cbuf, out16;
+  thread_local std::vector<float> cbuf;
   std::vector<int64_t> offsets(layers, 0);
   int64_t total = 0, widest = 32;
   for (int64_t l = 0; l + 1 < layers; ++l) {
@@ -691,10 +1188,9 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
   packed.resize(total);
   abuf.resize(2 * kAmxRows * widest);
   cbuf.resize(kAmxRows * widest);
-  out16.resize(kAmxRows * widths[layers]);
   for (int64_t l = 0; l + 1 < layers; ++l)
     PackVnni(ws[l] + g * widths[l] * widths[l + 1], widths[l], widths[l + 1],
-             packed.data() + offsets[l]);
+             RoundUp(widths[l], 32), packed.data() + offsets[l]);
   TileConfig cfg;
   for (int t = 0; t < 8; ++t) cfg.rows[t] = 16, cfg.colsb[t] = 64;
   _tile_loadconfig(&cfg);
@@ -728,26 +1224,8 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
     }
     // Last layer in f32 on the last hidden layer's f32 rows (cbuf, row stride np).
     const int64_t k_last = widths[layers - 1];
-    const float* w_last = ws[layers - 1] + g * k_last * out;
-    if (out == 1 && k_last <= 16) {  // the usual 16 -> 1: vectors of 16 row results
-      const __mmask16 m = static_cast<__mmask16>((1u << k_last) - 1);
-      const __m512 wv = _mm512_maskz_loadu_ps(m, w_last);
-      for (int64_t half = 0; half * 16 < n; ++half) {
-        alignas(64) float dots[16];
-        for (int r = 0; r < 16; ++r)
-          dots[r] = _mm512_reduce_add_ps(_mm512_maskz_mul_ps(m, _mm512_loadu_ps(
-              cbuf.data() + (half * 16 + r) * 16), wv));
-        const __m512 v = TanhV(_mm512_add_ps(_mm512_load_ps(dots),
-                                             _mm512_set1_ps(bs[layers - 1][g])));
-        const int64_t left = std::min<int64_t>(16, n - half * 16);
-        _mm512_mask_storeu_ps(y + r0 + half * 16,
-                              static_cast<__mmask16>((1u << left) - 1), v);
-      }
-    } else {
-      Gemm(cbuf.data(), RoundUp(k_last, 16), kAmxRows, w_last, bs[layers - 1] + g * out, k_last,
-           out, out16.data(), out, kTanh);
-      std::memcpy(y + r0 * out, out16.data(), n * out * sizeof(float));
-    }
+    OutputLayer(cbuf.data(), RoundUp(k_last, 16), n, k_last, out,
+                ws[layers - 1] + g * k_last * out, bs[layers - 1] + g * out, y + r0 * out);
   }
   _tile_release();
 }
@@ -756,43 +1234,39 @@ void MlpRowsAmx(const float* x, int64_t rows, int64_t in, const std::vector<int6
 // jexo_mlp with the "fast" numerics: AMX bf16 where the CPU has it, else the f32 kernel.
 ffi::Error MlpBf16Impl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs layers,
                        ffi::ResultBuffer<ffi::F32> y) {
-#ifdef JEXO_AMX
-  if (AmxReady() && layers.size() >= 4) {
-    const auto xd = x.dimensions();
-    if (xd.size() != 3 || layers.size() % 2 != 0)
-      return ffi::Error::InvalidArgument("jexo_mlp_bf16: want x (Gx, N, I) and (w, b) pairs");
-    const int64_t gx = xd[0], rows = xd[1], in = xd[2];
-    std::vector<const float*> ws, bs;
-    std::vector<int64_t> widths = {in};
-    int64_t heads = -1;
-    for (size_t l = 0; l < layers.size(); l += 2) {
-      auto w = layers.get<ffi::Buffer<ffi::F32>>(l);
-      auto bb = layers.get<ffi::Buffer<ffi::F32>>(l + 1);
-      if (!w.has_value() || !bb.has_value())
-        return ffi::Error::InvalidArgument("jexo_mlp_bf16: weights must be float32");
-      const auto wd = w->dimensions();
-      if (wd.size() != 3 || wd[1] != widths.back() || (heads >= 0 && wd[0] != heads))
-        return ffi::Error::InvalidArgument("jexo_mlp_bf16: layer shapes do not chain");
-      heads = wd[0];
-      widths.push_back(wd[2]);
-      ws.push_back(w->typed_data());
-      bs.push_back(bb->typed_data());
-    }
-    if (gx != 1 && gx != heads)
-      return ffi::Error::InvalidArgument("jexo_mlp_bf16: bad x heads");
-    const int64_t out = widths.back();
+#if defined(JEXO_AMX) || defined(JEXO_BF16_DOT)
+  if (layers.size() >= 4) {  // at least one hidden layer in bf16
+    MlpArgs m;
+    if (auto err = ParseMlp(x, layers, m); !err.success()) return err;
+    const int64_t rows = m.rows, in = m.in, out = m.widths.back();
     const float* xp = x.typed_data();
     float* yp = y->typed_data();
     constexpr int64_t kChunk = 256;  // rows per work item: one weight packing per chunk
     const int64_t chunks = (rows + kChunk - 1) / kChunk;
-    ParallelFor(heads * chunks, [&](int64_t item) {
-      const int64_t g = item / chunks;
-      const int64_t r0 = (item % chunks) * kChunk;
-      const int64_t n = std::min(kChunk, rows - r0);
-      MlpRowsAmx(xp + (gx == 1 ? 0 : g * rows * in) + r0 * in, n, in, widths, ws, bs, g,
-                 yp + (g * rows + r0) * out);
+#ifdef JEXO_AMX
+    if (AmxReady()) {
+      ParallelFor(m.heads * chunks, [&](int64_t item) {
+        const int64_t g = item / chunks, r0 = (item % chunks) * kChunk;
+        MlpRowsAmx(xp + (m.gx == 1 ? 0 : g * rows * in) + r0 * in,
+                   std::min(kChunk, rows - r0), in, m.widths, m.ws, m.bs, g,
+                   yp + (g * rows + r0) * out);
+      });
+      return ffi::Error::Success();
+    }
+#endif
+#ifdef JEXO_BF16_DOT
+    // Every net of a shared input reads the same bf16 rows: converted once, here.
+    const int64_t kp0 = RoundUp(in, 2);
+    std::vector<uint16_t> xb(m.gx * rows * kp0);
+    RowsToBf16(xp, m.gx * rows, in, in, xb.data(), kp0);
+    ParallelFor(m.heads * chunks, [&](int64_t item) {
+      const int64_t g = item / chunks, r0 = (item % chunks) * kChunk;
+      MlpRowsBf16(xb.data() + ((m.gx == 1 ? 0 : g * rows) + r0) * kp0,
+                  std::min(kChunk, rows - r0), m.widths, m.ws, m.bs, g,
+                  yp + (g * rows + r0) * out);
     });
     return ffi::Error::Success();
+#endif
   }
 #endif
   return MlpImpl(x, layers, y);
@@ -871,6 +1345,20 @@ ffi::Error ConvFemImpl(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs args,
 
 extern "C" int jexo_has_amx() { return AmxReady() ? 1 : 0; }
 
+// The code path this library was compiled for (jexo.models.cpu_kernels.PATHS), and whether
+// its "fast" impl computes in bf16 (AMX tiles or AVX512-BF16 dot products).
+#ifndef JEXO_PATH_NAME
+#define JEXO_PATH_NAME "native"
+#endif
+extern "C" const char* jexo_kernel_path() { return JEXO_PATH_NAME; }
+extern "C" int jexo_fast_is_bf16() {
+#if defined(JEXO_BF16_DOT) || defined(JEXO_AMX)
+  return 1;
+#else
+  return 0;
+#endif
+}
+
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoFem, FemImpl,
                               ffi::Ffi::Bind()
                                   .Arg<ffi::Buffer<ffi::F32>>()
@@ -884,7 +1372,10 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoFem, FemImpl,
                                   .Arg<ffi::Buffer<ffi::F32>>()
                                   .Arg<ffi::Buffer<ffi::F32>>()
                                   .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>());
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Ret<ffi::Buffer<ffi::F32>>()
+                                  .Attr<int64_t>("reduced"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JexoMlpBf16, MlpBf16Impl,
                               ffi::Ffi::Bind()
