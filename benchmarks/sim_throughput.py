@@ -60,6 +60,19 @@ def main(argv=None) -> int:
     mesh = device_mesh()
     devices = jax.devices()
     records = []
+
+    def write() -> None:  # after every record: a run stopped by its guard keeps what finished
+        from jexo.bench.report import kernel_info, machine_info, source_commit
+
+        out = {"device": [d.device_kind for d in devices], "platform": devices[0].platform,
+               "machine": machine_info(), "kernels": kernel_info(), "source": source_commit(),
+               "jax": jax.__version__, "python": platform.python_version(),
+               "duration_s": args.duration, "ticks_per_update": args.ticks_per_update,
+               "n_samples": args.samples, "controller_impl": args.controller_impl,
+               "members": meta.members, "fem_hidden": meta.fem.hidden,
+               "records": records}
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
     print(f"{len(devices)} x {devices[0].device_kind}; duration {args.duration} s; "
           f"controller every {args.ticks_per_update} ticks; N={args.samples}")
     print(f"{'impl':>5} {'batch':>6} {'compile_s':>9} {'wall_s':>8} {'sim_s/wall_s':>12}")
@@ -100,15 +113,9 @@ def main(argv=None) -> int:
                             "controller_steps_per_s": batch * config.updates / wall,
                             "physics_steps_per_s": batch * args.duration / 1e-3 / wall,
                             "fell_share": fell})
-            print(f"{impl:>5} {batch:>6} {first:9.1f} {wall:8.2f} {rate:12.0f}")
-    out = {"device": [d.device_kind for d in devices], "platform": devices[0].platform,
-           "jax": jax.__version__, "python": platform.python_version(),
-           "duration_s": args.duration, "ticks_per_update": args.ticks_per_update,
-           "n_samples": args.samples, "controller_impl": args.controller_impl,
-           "members": meta.members, "fem_hidden": meta.fem.hidden,
-           "records": records}
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
+            print(f"{impl:>5} {batch:>6} {first:9.1f} {wall:8.2f} {rate:12.0f}", flush=True)
+            write()
+    write()
     print(f"wrote {args.json}")
     return 0
 
