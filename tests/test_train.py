@@ -146,6 +146,31 @@ def test_early_stopping_stops_and_restores_each_nets_best(trainer):
     assert not np.array_equal(after_leaf[1], before_leaf[1])
 
 
+def test_a_plateau_scales_that_nets_steps_and_no_other():
+    """plateau=1, factor 0.5: the member that did not improve takes half a plain SGD step
+    from the same point, the improving one a whole step (a plain-numpy difference)."""
+    sgd = make_ensemble_trainer(apply_head, optax.sgd(0.1), patience=3, plateau=1,
+                                plateau_factor=0.5)
+    state = sgd.init(stacked_params())
+    for l0, l1 in ((1.0, 1.0), (2.0, 0.5)):  # member 0 worsens at the 2nd epoch
+        state = sgd.end_epoch(state, jnp.array([[l0] * H, [l1] * H], jnp.float32))
+    np.testing.assert_allclose(np.asarray(state.step_scale), [[0.5] * H, [1.0] * H])
+    assert np.asarray(state.active).all()  # reduced, not stopped
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(M, B, 12)).astype(np.float32)
+    y = rng.normal(size=(M, B, H)).astype(np.float32)
+    w, key = np.ones((M, B), np.float32), jax.random.key(1)
+    reduced, _ = sgd.update(state, x, y, w, key)
+    plain, _ = sgd.update(state._replace(step_scale=jnp.ones((M, H))), x, y, w, key)
+    for r, p, o in zip(jax.tree.leaves(reduced.params), jax.tree.leaves(plain.params),
+                       jax.tree.leaves(state.params), strict=True):
+        r, p, o = (np.asarray(a, np.float64) for a in (r, p, o))
+        np.testing.assert_allclose(r[0] - o[0], 0.5 * (p[0] - o[0]), atol=1e-6)
+        np.testing.assert_allclose(r[1], p[1], atol=1e-7)
+    assert not np.allclose(np.asarray(jax.tree.leaves(plain.params)[0])[0],
+                           np.asarray(jax.tree.leaves(state.params)[0])[0])
+
+
 def test_training_epochs_reduce_every_nets_validation_loss(trainer):
     rng = np.random.default_rng(3)
     x = rng.normal(size=(400, 12)).astype(np.float32)

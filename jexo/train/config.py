@@ -41,6 +41,13 @@ class OptimConfig:
     # Training loss: None = MSE (the paper); a threshold = Huber, closer to the MAE the
     # features are judged by where a label cannot be seen from the window (heavy tails).
     huber_delta: float | None = None
+    # Learning rate on a plateau: every this many epochs without a validation improvement a
+    # net's rate is multiplied by plateau_factor (None: never; Keras ReduceLROnPlateau).
+    plateau_patience: int | None = None
+    plateau_factor: float = 0.3
+    # Wall-clock bound of the stage [s] (None: none): a guard for a slow machine, reported
+    # as the stage's stop reason when it is what ended the stage.
+    max_seconds: float | None = None
 
     def __post_init__(self):
         if self.learning_rate <= 0 or self.batch_size < 1 or self.max_epochs < 1:
@@ -49,6 +56,11 @@ class OptimConfig:
             raise ConfigError(f"final_lr_fraction must be in (0, 1], got {self.final_lr_fraction}")
         if self.patience < 1:
             raise ConfigError(f"patience must be >= 1 epoch, got {self.patience}")
+        if self.plateau_patience is not None and not 1 <= self.plateau_patience < self.patience:
+            raise ConfigError(f"plateau_patience must be in [1, patience={self.patience}), "
+                              f"got {self.plateau_patience}")
+        if not 0.0 < self.plateau_factor < 1.0:
+            raise ConfigError(f"plateau_factor must be in (0, 1), got {self.plateau_factor}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,14 +104,20 @@ _DEFAULT = TrainConfig(
                   conv_dilations=(1, 2, 2), dense=128),
     # Huber, not MSE: where the labelled landing lies beyond the window the error has heavy
     # tails; Huber lowered every feature's unseen-subject MAE by ~15 % (4-epoch A/B).
-    fem_optim=OptimConfig(learning_rate=2e-3, batch_size=256, max_epochs=10, patience=4,
-                          final_lr_fraction=0.05, huber_delta=0.03),
+    # Trained to convergence on the validation users: an "epoch" is a check every 80 steps
+    # (~1/3 of a member's data), the rate falls 0.3x after 2 checks without improvement and a
+    # member stops after 5; max_epochs only bounds a run that never settles, max_seconds the
+    # 15-minute budget on a slow machine (the report's fem.stopped_by says which ended it).
+    fem_optim=OptimConfig(learning_rate=2e-3, batch_size=256, max_epochs=80, patience=5,
+                          max_steps_per_epoch=80, plateau_patience=2, plateau_factor=0.3,
+                          huber_delta=0.03, max_seconds=720.0),
     # The CPM underfits with the paper's regularisation and 1000 steps (joint-velocity R2
     # 0.5-0.65 on TRAINING users, while a 10-nearest-neighbour regression on the same
     # features reaches 0.82-0.90 on unseen ones): no dropout, light L2, 3.6x the steps.
     cpm=CPMConfig(dropout=0.0, l2=1e-5),
-    cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=30, patience=6,
-                          max_steps_per_epoch=120, final_lr_fraction=0.03),
+    cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=80, patience=6,
+                          max_steps_per_epoch=120, plateau_patience=2, plateau_factor=0.3,
+                          max_seconds=120.0),
     max_validation_samples=2000,
     sigma_max_samples=64,
 )

@@ -19,6 +19,11 @@ after each epoch the validation loss of every net is compared with its best; the
 parameters are kept in the state with ``jnp.where``; a net that has not improved for
 ``patience`` epochs is frozen (params and optimiser state stop changing). Training ends
 when every net has stopped or the epoch budget is spent; the result is ``best_params``.
+
+Learning rate on a plateau (Keras ``ReduceLROnPlateau``, per net, optional): every
+``plateau`` epochs without improvement a net's step is multiplied by ``plateau_factor``,
+so it settles into its minimum before ``patience`` stops it; training then ends on the
+validation users, not on an epoch cap or a schedule's end.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ class EnsembleTrainState(NamedTuple):
     since_best: jax.Array  # (M, H) int32, epochs without improvement
     active: jax.Array  # (M, H) bool, still training
     epoch: jax.Array  # () int32, epochs completed
+    step_scale: jax.Array  # (M, H) float32, the plateau reductions' factor on each net's step
 
 
 class EnsembleTrainer(NamedTuple):
@@ -75,7 +81,8 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
                           eval_chunk: int = 1024, multi_output: bool = False,
                           targets: int | None = None,
                           members_apply: Callable[..., jax.Array] | None = None,
-                          huber_delta: float | None = None) -> EnsembleTrainer:
+                          huber_delta: float | None = None, plateau: int | None = None,
+                          plateau_factor: float = 0.3) -> EnsembleTrainer:
     """Build the trainer for one kind of head.
 
     Args:
@@ -96,6 +103,8 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
             step: the batched layout of ``jexo.models.fem_batched``.
         huber_delta: train on the Huber loss with this threshold (normalised units)
             instead of the MSE; validation losses (early stopping) stay MSE.
+        plateau: every this many epochs without improvement, a net's steps are scaled by
+            ``plateau_factor`` (None: never).
 
     Returns:
         An :class:`EnsembleTrainer`; ``update`` and ``train_epoch`` are jitted.
@@ -134,6 +143,7 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
             since_best=jnp.zeros(shape, jnp.int32),
             active=jnp.ones(shape, bool),
             epoch=jnp.zeros((), jnp.int32),
+            step_scale=jnp.ones(shape, jnp.float32),
         )
 
     def net_loss(params, x, y, w, key):
@@ -189,6 +199,12 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         m, h = state.active.shape
         keys = jax.random.split(key, m * h).reshape(m, h)
         params, opt_state, loss = stacked_step(state.params, state.opt_state, x, y, w, keys)
+        # A reduced net takes step_scale of its optimiser's step (Adam's moments do not
+        # depend on the rate, so this is the rate times step_scale).
+        scale = state.step_scale[:, 0] if multi_output else state.step_scale
+        params = jax.tree.map(
+            lambda new, old: old + scale.reshape(scale.shape + (1,) * (new.ndim - scale.ndim))
+            * (new - old), params, state.params)
         return state._replace(
             params=where_net(state.active, params, state.params),
             opt_state=where_net(state.active, opt_state, state.opt_state),
@@ -240,6 +256,10 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
         improved = state.active & (val_loss < state.best_loss - min_delta)
         improved_rows = jnp.broadcast_to(improved, val_columns.shape)
         since_best = jnp.where(improved, 0, state.since_best + state.active.astype(jnp.int32))
+        step_scale = state.step_scale
+        if plateau is not None:
+            reduce = state.active & ~improved & (since_best % plateau == 0)
+            step_scale = jnp.where(reduce, step_scale * plateau_factor, step_scale)
         return state._replace(
             best_params=where_net(improved, state.params, state.best_params),
             best_loss=jnp.where(improved, val_loss, state.best_loss),
@@ -247,6 +267,7 @@ def make_ensemble_trainer(apply_fn: ApplyFn, optimizer: optax.GradientTransforma
             since_best=since_best,
             active=state.active & (since_best < patience),
             epoch=state.epoch + 1,
+            step_scale=step_scale,
         )
 
     @jax.jit

@@ -60,7 +60,9 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
                                     patience=optim.patience, min_delta=optim.min_delta,
                                     penalty_fn=penalty_fn, multi_output=multi_output,
                                     targets=len(head_names), members_apply=members_apply,
-                                    huber_delta=optim.huber_delta)
+                                    huber_delta=optim.huber_delta,
+                                    plateau=optim.plateau_patience,
+                                    plateau_factor=optim.plateau_factor)
     state = trainer.init(params)
     members, heads = state.active.shape
     x, y = jnp.asarray(x), jnp.asarray(y)
@@ -92,7 +94,13 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
         bar.set_postfix(loss=f"{record['train_loss']:.4f}", val=f"{record['val_loss']:.4f}",
                         members=f"{record['members_training']}/{members}")
         if not active.any():
+            stopped_by = "validation"
             break
+        if optim.max_seconds is not None and record["seconds"] >= optim.max_seconds:
+            stopped_by = "time budget"
+            break
+    else:
+        stopped_by = "epoch cap"
     bar.close()
     best_epoch = np.asarray(state.best_columns)  # (M, K) normalised MSE per target
     summary = {
@@ -103,6 +111,9 @@ def _train_stage(name: str, head_names: tuple[str, ...], apply_fn, params, optim
                                            .tolist(), strict=True)),
         "stopped_early_nets": int((~np.asarray(state.active)).sum()),
         "nets": members * heads,
+        # what ended the stage: "validation" (every net's patience ran out), "epoch cap",
+        # "time budget"
+        "stopped_by": stopped_by,
     }
     return state.best_params, summary
 
