@@ -122,3 +122,34 @@ def test_calibration_data_needs_strides_in_the_minutes(tmp_path):
     assert record["minutes"] == 0.25 and record["end_s"] == pytest.approx(15.0, abs=0.02)
     assert record["logs"] == [str(log)] and len(data) == record["windows"] > 0
     assert data.time.max() <= record["end_s"]
+
+
+def test_jexo_calibrate_writes_a_calibrated_run_and_never_overwrites_one(cohort_controller,
+                                                                         tmp_path, capsys):
+    import json
+
+    from jexo.cli import main
+    from jexo.data.examples import example_log
+    from jexo.models.artefact import load_artefact, save_artefact
+
+    params, meta = cohort_controller
+    save_artefact(tmp_path / "cohort", params, meta)
+    log = example_log("synthetic_level_and_stairs")
+    argv = ["calibrate", "--model", str(tmp_path / "cohort"), "--data", str(log),
+            "--minutes", "0.2", "--out", str(tmp_path / "user")]
+    assert main(argv) == 0
+    _, calibrated = load_artefact(tmp_path / "user")
+    assert calibrated.calibration["logs"] == [str(log)]
+    assert calibrated.calibration["minutes"] == 0.2
+    (span_log, start, end), = calibrated.calibration["spans"]
+    assert span_log == str(log) and start == pytest.approx(0.0, abs=0.02)
+    assert end == pytest.approx(12.0, abs=0.02)
+    report = json.loads((tmp_path / "user" / "calibration_report.json").read_text())
+    assert report["method"] == "ridge" and report["windows"] > 0
+    assert main(argv) == 2  # the user's artefact is kept ...
+    assert "already holds a controller; pass --force" in capsys.readouterr().err
+    assert main([*argv, "--method", "bias", "--force"]) == 0  # ... unless asked
+    assert load_artefact(tmp_path / "user")[1].calibration["method"] == "bias"
+    missing = ["calibrate", "--model", str(tmp_path / "nothing"), "--data", str(log),
+               "--out", str(tmp_path / "other")]
+    assert main(missing) == 2

@@ -35,6 +35,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import json
+    import os
     import time
     from pathlib import Path
 
@@ -56,7 +57,9 @@ def run(args) -> int:
     save_artefact(out, params, meta, overwrite=args.force)
     report["calibration"] = meta.calibration
     report["wall_seconds"] = round(time.perf_counter() - started, 1)
-    (out / REPORT_FILE).write_text(json.dumps(report, indent=1) + "\n")
+    staging = out / f".{REPORT_FILE}.tmp"  # a reader sees the old report or the new one
+    staging.write_text(json.dumps(report, indent=1) + "\n")
+    os.replace(staging, out / REPORT_FILE)
     print(f"calibrated to {record['user']} on {record['windows']} windows of "
           f"{len(record['logs'])} logs ({args.minutes:g} min) in {report['wall_seconds']:.1f} s")
     print(f"wrote {out / ARTEFACT_DIR}, {out / REPORT_FILE}")

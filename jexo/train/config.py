@@ -106,18 +106,18 @@ _DEFAULT = TrainConfig(
     # tails; Huber lowered every feature's unseen-subject MAE by ~15 % (4-epoch A/B).
     # Trained to convergence on the validation users: an "epoch" is a check every 80 steps
     # (~1/3 of a member's data), the rate falls 0.3x after 2 checks without improvement and a
-    # member stops after 5; max_epochs only bounds a run that never settles, max_seconds the
-    # 15-minute budget on a slow machine (the report's fem.stopped_by says which ended it).
+    # member stops after 5; max_epochs only bounds a run that never settles, max_seconds (with
+    # the CPM's) keeps a slow machine within 15 minutes (fem.stopped_by says what ended it).
     fem_optim=OptimConfig(learning_rate=2e-3, batch_size=256, max_epochs=80, patience=5,
                           max_steps_per_epoch=80, plateau_patience=2, plateau_factor=0.3,
-                          huber_delta=0.03, max_seconds=720.0),
+                          huber_delta=0.03, max_seconds=600.0),
     # The CPM underfits with the paper's regularisation and 1000 steps (joint-velocity R2
     # 0.5-0.65 on TRAINING users, while a 10-nearest-neighbour regression on the same
     # features reaches 0.82-0.90 on unseen ones): no dropout, light L2, 3.6x the steps.
     cpm=CPMConfig(dropout=0.0, l2=1e-5),
     cpm_optim=OptimConfig(learning_rate=3e-3, max_epochs=80, patience=6,
                           max_steps_per_epoch=120, plateau_patience=2, plateau_factor=0.3,
-                          max_seconds=120.0),
+                          max_seconds=180.0),
     max_validation_samples=2000,
     sigma_max_samples=64,
 )
