@@ -197,7 +197,7 @@ def test_paper_counts_and_artefact_round_trip(tmp_path):
     fem_cfg, cpm_cfg = FEMConfig(hidden=4, dense=4), CPMConfig(widths=(8, 8, 8, 8))
     params = random_params(1, fem_cfg, cpm_cfg, members=6)
     save_artefact(tmp_path, params, ArtefactMeta(fem=fem_cfg, cpm=cpm_cfg, members=6))
-    controller = load(tmp_path, mode="sigma")
+    controller = load(tmp_path, mode="sigma", propagation="gaussian")  # the paper's normal
     assert controller.meta.members == 6
     ref = controller.step(WINDOW)
     assert [np.shape(x) for x in ref] == [(12,), (12,), (4,), (4,), (4,), (4,)]

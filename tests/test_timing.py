@@ -56,7 +56,7 @@ def test_breakdown_recovers_each_stage_lag():
     cycle, dt = 2.8, 0.05
     t = np.arange(0.0, 60.0, dt)
     n = t.size
-    stage_lags = (0.02, 0.05, 0.12, 0.15)  # cpm_labels .. controller
+    stage_lags = (0.02, 0.05, 0.12, 0.15, -0.01)  # cpm_labels .. controller
     kin = np.zeros((n, 8))
     refs = np.zeros((n, len(lag.STAGES), 8))
     for j in range(len(JOINTS)):

@@ -27,11 +27,12 @@ from jexo.propagate.gaussian import fit_normal
 from jexo.propagate.impedance import impedance_gains
 from jexo.propagate.step import (
     StepConfig,
-    command_features,
+    command_belief_ahead,
     cpm_ensemble_physical,
-    feature_gaussian,
+    feature_belief,
     step,
 )
+from jexo.propagate.terrain import moments, sample_components
 
 QUANTITIES = ("mu_f", "sigma_f", "theta_d", "dtheta_d", "K", "D")
 
@@ -39,11 +40,15 @@ QUANTITIES = ("mu_f", "sigma_f", "theta_d", "dtheta_d", "K", "D")
 def mc_step_from_draws(params, window, command, eps, config: StepConfig) -> dict:
     """``step`` in "mc" mode with the standard-normal draws ``eps`` (N, 12) given.
 
-    The same composition as :func:`jexo.propagate.step.step` (FEM Gaussian, command,
-    samples mu + sigma eps through the CPMs, pooled fit, impedance law).
+    The same composition as :func:`jexo.propagate.step.step` (FEM belief, look-ahead and
+    command, samples mu_k + sigma_k eps of the belief's components through the CPMs, pooled
+    fit, impedance law).
     """
-    mu_f, sigma_f = command_features(*feature_gaussian(params, window, config), command, config)
-    outputs = cpm_ensemble_physical(params, mu_f + sigma_f * eps, config)
+    belief = command_belief_ahead(feature_belief(params, window, config), command, config)
+    component = sample_components(belief.weights, eps.shape[0])
+    outputs = cpm_ensemble_physical(
+        params, belief.means[component] + belief.sigmas[component] * eps, config)
+    mu_f, sigma_f = moments(belief)
     mean, std = fit_normal(outputs, axis=(0, 2))
     joints = params.k_s.shape[-1]
     k, d = impedance_gains(std[:joints], std[joints:], params.sigma_max, params.k_s,

@@ -29,6 +29,10 @@ def add_arguments(parser) -> None:
                              "alone on the subjects' own features (the CPM's share)")
     parser.add_argument("--command-samples", type=int, default=32,
                         help="Monte-Carlo samples per step in the sweeps (default 32)")
+    parser.add_argument("--timing", action="store_true",
+                        help="also the reference's lead/lag behind the logged joints per speed "
+                             "band and controller stage, in ms and %% of the cycle (JSON key "
+                             "timing; jexo.evaluate.lag)")
     parser.add_argument("--per-subject", action="store_true",
                         help="also each subject alone: MAE, bias and 2-sigma coverage beside "
                              "its height and step-length ratio (JSON key per_subject)")
@@ -80,6 +84,15 @@ def run(args) -> int:
               f"{response.get('settings', {}).get('max_speed_m_s', 0.7)} m/s):")
         print(response["skipped"] if "skipped" in response
               else format_command_response_table(response))
+    if args.timing:
+        from jexo.evaluate import lag
+        from jexo.models.artefact import load_artefact
+
+        params, meta = load_artefact(args.model)
+        result["timing"] = lag.open_loop_timing(params, meta, dataset, n_samples=args.samples,
+                                                seed=args.seed)
+        print("\nreference lag behind the logged joints (level walking; > 0: behind):")
+        print(lag.format_table(result["timing"]))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
         print(f"wrote {args.json}")

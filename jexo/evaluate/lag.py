@@ -8,8 +8,11 @@ Four references separate the stages, each one stage more of the real chain:
 - ``cpm_labels``: the CPM ensemble's mean on the subject's true features (the CPM alone);
 - ``cpm_true_phase``: on the FEM's step features but the true phase (the FEM's step features);
 - ``cpm_fem``: on the FEM's mean (adds the FEM's phase estimate);
-- ``controller``: the Monte-Carlo mean through the CPMs (adds the feature uncertainty's
-  smoothing), i.e. what ``step`` sends.
+- ``paper_mc``: the Monte-Carlo mean of the paper's one normal through the CPMs (adds the
+  feature uncertainty's smoothing), the reference for the window's end;
+- ``controller``: what ``step`` sends as configured (the terrain mixture, and the phase
+  looked ahead to when the reference acts: it should lead the logged joints by about the
+  look-ahead, which the hold then uses up).
 
 The FEM's phase itself: the circular mean of estimated minus true phase per speed band
 (% of the cycle and ms at the band's median cycle). Per speed band (walking speed from the
@@ -30,7 +33,7 @@ from jexo.names import FEATURES, JOINTS, SIDES, TRIAL_CONDITIONS, WINDOW_STEP
 
 SPEED_BANDS = ((0.10, 0.14), (0.14, 0.19), (0.19, 0.25), (0.25, 0.40), (0.40, 0.70),
                (0.70, 2.00))
-STAGES = ("cpm_labels", "cpm_true_phase", "cpm_fem", "controller")
+STAGES = ("cpm_labels", "cpm_true_phase", "cpm_fem", "paper_mc", "controller")
 MIN_RUN_WINDOWS = 40  # shorter stretches hold too little of a cycle to time
 PHASE_COLUMNS = {s: (FEATURES.index(f"phase_cos_{s}"), FEATURES.index(f"phase_sin_{s}"))
                  for s in SIDES}
@@ -63,11 +66,13 @@ def level_runs(dataset: Dataset, max_windows: int | None = 6000) -> tuple[np.nda
 
 @partial(jax.jit, static_argnames="step_cfg")
 def _stages(params, windows, labels, key, step_cfg):
+    from jexo.propagate.command import neutral_command
     from jexo.propagate.montecarlo import propagate_monte_carlo
-    from jexo.propagate.step import cpm_ensemble_physical, feature_gaussian
+    from jexo.propagate.step import cpm_ensemble_physical, feature_gaussian, step
 
     ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
     phase_idx = jnp.asarray([c for s in SIDES for c in PHASE_COLUMNS[s]])
+    neutral = neutral_command()
 
     def one(window, label):
         mu_f, sigma_f = feature_gaussian(params, window, step_cfg)
@@ -75,18 +80,22 @@ def _stages(params, windows, labels, key, step_cfg):
         points = jnp.stack([label, true_phase, mu_f])
         means = jnp.mean(ensemble(points), axis=0).T  # (3, 8)
         mc, _ = propagate_monte_carlo(ensemble, mu_f, sigma_f, key, step_cfg.n_samples)
-        return jnp.concatenate([means, mc[None]]), mu_f
+        sent = step(params, window, neutral, key, config=step_cfg)
+        controller = jnp.concatenate([sent.theta_d, sent.dtheta_d])
+        return jnp.concatenate([means, mc[None], controller[None]]), mu_f
 
     return jax.vmap(one)(windows, labels)
 
 
 def stage_references(params, meta, windows: np.ndarray, labels: np.ndarray, *,
-                     n_samples: int = 32, seed: int = 0):
-    """``(references (n, 4 stages, 8), mu_f (n, 12))`` for windows and their labels."""
+                     n_samples: int = 32, seed: int = 0, **step_options):
+    """``(references (n, stages, 8), mu_f (n, 12))`` for windows and their labels;
+    ``step_options``: :class:`~jexo.propagate.step.StepConfig` fields of the ``controller``
+    stage (e.g. ``lookahead_s=0``)."""
     from jexo.propagate.step import StepConfig
 
     step_cfg = StepConfig(n_samples=n_samples, **({"fem": meta.fem, "cpm": meta.cpm}
-                                                  if meta is not None else {}))
+                                                  if meta is not None else {}), **step_options)
     n = len(windows)
     pad = (-n) % CHUNK
     windows = np.concatenate([windows, np.repeat(windows[:1], pad, axis=0)])
@@ -160,13 +169,14 @@ def _mean_lag(per_joint: dict, scale: float, key: str) -> dict[str, float]:
 
 
 def open_loop_timing(params, meta, dataset: Dataset, *, n_samples: int = 32, seed: int = 0,
-                     max_windows: int | None = 6000) -> dict:
+                     max_windows: int | None = 6000, **step_options) -> dict:
     """The open-loop timing table of a controller on ``dataset`` (module docstring)."""
     rows, run = level_runs(dataset, max_windows)
     if len(rows) == 0:
         return {"skipped": "no level walking runs long enough to time"}
     refs, mu_f = stage_references(params, meta, dataset.windows[rows],
-                                  dataset.features[rows], n_samples=n_samples, seed=seed)
+                                  dataset.features[rows], n_samples=n_samples, seed=seed,
+                                  **step_options)
     return breakdown(dataset.time[rows], run, walking_speed(dataset.features[rows]),
                      dataset.kinematics[rows].astype(np.float64),
                      dataset.features[rows].astype(np.float64), refs, mu_f)
@@ -177,10 +187,12 @@ def format_table(result: dict) -> str:
     if "skipped" in result:
         return result["skipped"]
     head = f"{'speed band':<11}{'cycle s':>8}{'FEM phase %':>12}" + "".join(
-        f"{s + ' hip/knee ms':>28}" for s in STAGES)
+        f"{s + ' hip/knee ms':>28}" for s in STAGES) + f"{'controller hip/knee %':>26}"
     lines = [head]
     for name, e in result["bands"].items():
-        cells = "".join(f"{e['lag_ms'][s]['hip']:>19.0f} / {e['lag_ms'][s]['knee']:>5.0f}"
+        cells = "".join(f"{e['lag_ms'][s]['hip']:>20.0f} / {e['lag_ms'][s]['knee']:>5.0f}"
                         for s in STAGES)
-        lines.append(f"{name:<11}{e['cycle_s']:>8.2f}{e['fem_phase_offset_pct']:>12.1f}{cells}")
+        pct = e["lag_pct"]["controller"]
+        lines.append(f"{name:<11}{e['cycle_s']:>8.2f}{e['fem_phase_offset_pct']:>12.1f}{cells}"
+                     f"{pct['hip']:>18.1f} / {pct['knee']:>5.1f}")
     return "\n".join(lines)

@@ -14,13 +14,18 @@ import numpy as np
 
 from jexo.evaluate.controller import evaluation_step_config
 from jexo.evaluate.metrics import phase_percent
-from jexo.evaluate.predict import feature_gaussian_chunk, map_chunks, pad_to_chunks
+from jexo.evaluate.predict import map_chunks, pad_to_chunks
 from jexo.evaluate.walking import Walking
 from jexo.models.artefact import ArtefactMeta, ControllerParams
 from jexo.names import FEATURES, SIDES
 from jexo.propagate.command import CommandArrays
-from jexo.propagate.montecarlo import propagate_monte_carlo
-from jexo.propagate.step import StepConfig, command_features, cpm_ensemble_physical
+from jexo.propagate.step import (
+    StepConfig,
+    command_belief_ahead,
+    cpm_ensemble_physical,
+    feature_belief,
+)
+from jexo.propagate.terrain import FeatureBelief, moments, propagate_belief_monte_carlo
 
 SOURCES = ("controller", "cpm")  # what feeds the CPMs: the FEM's Gaussian, or the labels
 # reference_fn(command) -> theta_d (n, 4), dtheta_d (n, 4) (JOINTS order) and the
@@ -29,16 +34,23 @@ ReferenceFn = Callable[[CommandArrays], tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 @partial(jax.jit, static_argnames="step_cfg")
-def _commanded_chunk(params, mu_f, sigma_f, command, key, step_cfg: StepConfig):
+def _belief_chunk(params, windows, step_cfg: StepConfig):
+    """The FEM's feature belief of each window (:func:`jexo.propagate.step.feature_belief`)."""
+    return tuple(jax.vmap(partial(feature_belief, config=step_cfg), in_axes=(None, 0))(
+        params, windows))
+
+
+@partial(jax.jit, static_argnames="step_cfg")
+def _commanded_chunk(params, weights, means, sigmas, command, key, step_cfg: StepConfig):
     """The reference mean and the commanded features of each window (one key for all)."""
     ensemble = partial(cpm_ensemble_physical, params, config=step_cfg)
 
-    def one(mu, sigma):
-        mu, sigma = command_features(mu, sigma, command, step_cfg)  # looked ahead, as step
-        mean, _ = propagate_monte_carlo(ensemble, mu, sigma, key, step_cfg.n_samples)
-        return mean, mu
+    def one(belief):
+        belief = command_belief_ahead(belief, command, step_cfg)  # as the step does
+        mean, _ = propagate_belief_monte_carlo(ensemble, belief, key, step_cfg.n_samples)
+        return mean, moments(belief)[0]
 
-    return jax.vmap(one)(mu_f, sigma_f)
+    return jax.vmap(one)(FeatureBelief(weights, means, sigmas))
 
 
 def controller_reference(params: ControllerParams, meta: ArtefactMeta | None,
@@ -56,18 +68,18 @@ def controller_reference(params: ControllerParams, meta: ArtefactMeta | None,
     step_cfg = evaluation_step_config(meta, n_samples)
     n = len(walking)
     if source == "cpm":
-        mu_f = walking.labels.astype(np.float32)
-        sigma_f = np.zeros_like(mu_f)
+        labels = walking.labels.astype(np.float32)
+        belief = (np.ones((n, 1), np.float32), labels[:, None], np.zeros_like(labels)[:, None])
     else:
         windows = pad_to_chunks(walking.windows.astype(np.float32), chunk)
-        mu_f, sigma_f = map_chunks(partial(feature_gaussian_chunk, params, step_cfg=step_cfg),
-                                   (windows,), chunk, n)
-    mu_f, sigma_f = pad_to_chunks(mu_f, chunk), pad_to_chunks(sigma_f, chunk)
+        belief = map_chunks(partial(_belief_chunk, params, step_cfg=step_cfg), (windows,),
+                            chunk, n)
+    belief = tuple(pad_to_chunks(a, chunk) for a in belief)
     key = jax.random.key(seed)
 
     def reference(command: CommandArrays):
         mean, mu = map_chunks(partial(_commanded_chunk, params, command=command, key=key,
-                                      step_cfg=step_cfg), (mu_f, sigma_f), chunk, n)
+                                      step_cfg=step_cfg), belief, chunk, n)
         mean, mu = mean.astype(np.float64), mu.astype(np.float64)
         phase = np.stack([phase_percent(mu[:, FEATURES.index(f"phase_cos_{s}")],
                                         mu[:, FEATURES.index(f"phase_sin_{s}")])

@@ -40,8 +40,8 @@ from jexo.propagate.step import (
     DEFAULT_STEP_CONFIG,
     Reference,
     StepConfig,
-    commanded_features,
-    reference_from_features,
+    commanded_belief,
+    reference_from_belief,
 )
 
 # The loop's status codes are the wire's (jexo.names.STATUSES: index = code).
@@ -184,8 +184,8 @@ def step_with_self_selected(params, window: Array, command: CommandArrays, key: 
     """:func:`jexo.propagate.step.step` (same arithmetic, same result), and the FEM
     ensemble's feature means before the command (12,): a server ramping an override back to
     the self-selected gait needs them while the override hides them."""
-    mu_f, sigma_f, raw_mu = commanded_features(params, window, command, config)
-    return reference_from_features(params, mu_f, sigma_f, key, config=config), raw_mu
+    belief, raw_mu = commanded_belief(params, window, command, config)
+    return reference_from_belief(params, belief, key, config=config), raw_mu
 
 
 def make_serve_step(step_config: StepConfig = DEFAULT_STEP_CONFIG,

@@ -2,10 +2,13 @@
 
     window (30, 15) physical --normalise--> FEM ensemble (M x 12 nets) --> (M, 12)
       --denormalise, fit a normal over members--> mu_f, sigma_f (12,) physical
+        (``propagation="terrain"``, default: a mixture with one normal per terrain the
+        members vote for, :mod:`jexo.propagate.terrain`; one normal when they agree)
       --look ahead: each leg's phase advanced to the time the reference will be applied
         (``lookahead_s`` x the phase rate 100 v / l of the FEM's own step features)-->
       --therapist command (overrides, phase advance)--> mu_f, sigma_f
-      --Monte-Carlo N samples (or sigma points) through all M x 8 CPMs in one call-->
+      --Monte-Carlo N samples (or sigma points) of the belief through all M x 8 CPMs in
+        one call-->
       outputs (M, 8, N) physical --pooled normal fit--> mean, std (8,)
       --> theta_d, dtheta_d = mean; K, D from std / sigma_max (paper Sec. II-D)
 
@@ -31,13 +34,22 @@ from jexo.models.artefact import ControllerParams
 from jexo.models.cpm import DEFAULT_CPM_CONFIG, CPMConfig
 from jexo.models.fem import DEFAULT_FEM_CONFIG, FEMConfig
 from jexo.names import FEATURES, SAMPLE_RATE_HZ, SENSOR_RATE_HZ, SIDES
-from jexo.propagate.command import CommandArrays, apply_command, rotate_phase
+from jexo.propagate.command import CommandArrays, rotate_phase
 from jexo.propagate.gaussian import fit_normal
 from jexo.propagate.impedance import impedance_gains
-from jexo.propagate.montecarlo import propagate_monte_carlo
-from jexo.propagate.unscented import UnscentedConfig, propagate_unscented
+from jexo.propagate.terrain import (
+    FeatureBelief,
+    command_belief,
+    member_belief,
+    moments,
+    propagate_belief_monte_carlo,
+    propagate_belief_unscented,
+    single,
+)
+from jexo.propagate.unscented import UnscentedConfig
 
 MODES = ("mc", "sigma")
+PROPAGATIONS = ("terrain", "gaussian")
 
 
 def hold_delay_s(sample_period_s: float, step_period_s: float, latency_s: float = 0.0) -> float:
@@ -76,6 +88,10 @@ class StepConfig:
         mode: ``"mc"`` (the paper's Monte-Carlo, default) or ``"sigma"`` (sigma points).
         n_samples: Monte-Carlo sample count N (ignored in ``"sigma"`` mode).
         unscented: sigma-point parameters (``"sigma"`` mode).
+        propagation: what is sampled: ``"terrain"`` (default) the members' terrain mixture
+            (:mod:`jexo.propagate.terrain`: stairs a discrete alternative to level ground,
+            the same normal as the paper's when all members vote for one terrain), or
+            ``"gaussian"`` the paper's one normal over all members.
         fem, cpm: head configs; only their speed knobs (e.g. ``fem.unroll``) are read,
             every shape comes from the params.
         lookahead_s: how far after the window's last sample the reference is applied, on
@@ -97,8 +113,12 @@ class StepConfig:
     cpm: CPMConfig = DEFAULT_CPM_CONFIG
     impl: str = "auto"
     lookahead_s: float = DEFAULT_LOOKAHEAD_S
+    propagation: str = "terrain"
 
     def __post_init__(self):
+        if self.propagation not in PROPAGATIONS:
+            raise ConfigError(f"propagation must be one of {PROPAGATIONS}, got "
+                              f"{self.propagation!r}")
         if not 0.0 <= float(self.lookahead_s) <= MAX_LOOKAHEAD_S:
             raise ConfigError(f"lookahead_s must lie in [0, {MAX_LOOKAHEAD_S}] s, got "
                               f"{self.lookahead_s}")
@@ -120,10 +140,24 @@ def feature_gaussian(params: ControllerParams, window: Array,
     sigma_f is the members' spread times the artefact's calibrated ``feature_sigma_scale``
     (beyond the paper: six members alone under-state the error; ones leave it as is).
     """
+    mu_f, sigma_f = fit_normal(feature_members(params, window, config), axis=0)
+    return mu_f, sigma_f * params.feature_sigma_scale
+
+
+def feature_members(params: ControllerParams, window: Array,
+                    config: StepConfig = DEFAULT_STEP_CONFIG) -> Array:
+    """Every FEM member's physical features (M, 12) for a physical window (30, 15)."""
     fem_apply, _ = fused.ensemble_fns(config.impl)  # every impl takes either FEM design
     normalised = fem_apply(params.fem, params.channel_norm.normalize(window), config.fem)
-    mu_f, sigma_f = fit_normal(params.feature_scale.denormalize(normalised), axis=0)
-    return mu_f, sigma_f * params.feature_sigma_scale
+    return params.feature_scale.denormalize(normalised)
+
+
+def feature_belief(params: ControllerParams, window: Array,
+                   config: StepConfig = DEFAULT_STEP_CONFIG) -> FeatureBelief:
+    """What the FEM ensemble believes of the features: ``config.propagation``'s mixture."""
+    if config.propagation == "gaussian":
+        return single(*feature_gaussian(params, window, config))
+    return member_belief(feature_members(params, window, config), params.feature_sigma_scale)
 
 
 def cpm_ensemble_physical(params: ControllerParams, features: Array,
@@ -151,21 +185,21 @@ def look_ahead(mu_f: Array, sigma_f: Array, seconds: float) -> tuple[Array, Arra
     return rotate_phase(mu_f, sigma_f, seconds * phase_rate_pct_s(mu_f))
 
 
-def commanded_features(params: ControllerParams, window: Array, command: CommandArrays,
-                       config: StepConfig = DEFAULT_STEP_CONFIG
-                       ) -> tuple[Array, Array, Array]:
-    """The first half of :func:`step`: the FEM's Gaussian, looked ahead, then commanded.
-
-    Returns (mu_f, sigma_f) after the command and the FEM's own means (12,) before both.
-    """
-    raw_mu, raw_sigma = feature_gaussian(params, window, config)
-    return (*command_features(raw_mu, raw_sigma, command, config), raw_mu)
+def command_belief_ahead(belief: FeatureBelief, command: CommandArrays,
+                         config: StepConfig = DEFAULT_STEP_CONFIG) -> FeatureBelief:
+    """Each component looked ahead (``config.lookahead_s``, at its own phase rate), then
+    the command (:func:`jexo.propagate.terrain.command_belief`)."""
+    means, sigmas = jax.vmap(look_ahead, in_axes=(0, 0, None))(belief.means, belief.sigmas,
+                                                               config.lookahead_s)
+    return command_belief(belief._replace(means=means, sigmas=sigmas), command)
 
 
-def command_features(mu_f: Array, sigma_f: Array, command: CommandArrays,
-                     config: StepConfig = DEFAULT_STEP_CONFIG) -> tuple[Array, Array]:
-    """The FEM's Gaussian looked ahead (``config.lookahead_s``), then commanded."""
-    return apply_command(*look_ahead(mu_f, sigma_f, config.lookahead_s), command)
+def commanded_belief(params: ControllerParams, window: Array, command: CommandArrays,
+                     config: StepConfig = DEFAULT_STEP_CONFIG) -> tuple[FeatureBelief, Array]:
+    """The first half of :func:`step`: the FEM's belief, looked ahead, then commanded; and
+    the FEM's own feature means (12,) before both."""
+    belief = feature_belief(params, window, config)
+    return command_belief_ahead(belief, command, config), moments(belief)[0]
 
 
 def step(params: ControllerParams, window: Array, command: CommandArrays, key: Array, *,
@@ -180,22 +214,31 @@ def step(params: ControllerParams, window: Array, command: CommandArrays, key: A
         key: PRNG key for the Monte-Carlo samples (unused in ``"sigma"`` mode).
         config: static step configuration.
     """
-    mu_f, sigma_f, _ = commanded_features(params, window, command, config)
-    return reference_from_features(params, mu_f, sigma_f, key, config=config)
+    belief, _ = commanded_belief(params, window, command, config)
+    return reference_from_belief(params, belief, key, config=config)
 
 
 def reference_from_features(params: ControllerParams, mu_f: Array, sigma_f: Array, key: Array,
                             *, config: StepConfig = DEFAULT_STEP_CONFIG) -> Reference:
-    """The second half of :func:`step`: the (commanded) feature Gaussian -> CPM ensemble
-    (Monte-Carlo or sigma points) -> references, K and D."""
+    """The second half of :func:`step` for one feature normal: -> CPM ensemble (Monte-Carlo
+    or sigma points) -> references, K and D."""
+    return reference_from_belief(params, single(mu_f, sigma_f), key, config=config)
+
+
+def reference_from_belief(params: ControllerParams, belief: FeatureBelief, key: Array, *,
+                          config: StepConfig = DEFAULT_STEP_CONFIG) -> Reference:
+    """The second half of :func:`step`: the (commanded) feature belief -> CPM ensemble
+    (Monte-Carlo or sigma points) -> references, K and D; ``mu_f``, ``sigma_f`` of the
+    reference are the belief's moments."""
     ensemble = partial(cpm_ensemble_physical, params, config=config)
     if config.mode == "mc":
-        mean, std = propagate_monte_carlo(ensemble, mu_f, sigma_f, key, config.n_samples)
+        mean, std = propagate_belief_monte_carlo(ensemble, belief, key, config.n_samples)
     else:
-        mean, std = propagate_unscented(ensemble, mu_f, sigma_f, config.unscented)
+        mean, std = propagate_belief_unscented(ensemble, belief, config.unscented)
     joints = params.k_s.shape[-1]
     k, d = impedance_gains(std[:joints], std[joints:], params.sigma_max, params.k_s,
                            params.d_s)
+    mu_f, sigma_f = moments(belief)
     return Reference(mu_f, sigma_f, mean[:joints], mean[joints:], k, d)
 
 
