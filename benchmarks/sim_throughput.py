@@ -42,9 +42,10 @@ def main(argv=None) -> int:
     from jexo.models.artefact import ArtefactMeta, init_controller_params, load_artefact
     from jexo.propagate.controller import step_config
     from jexo.propagate.step import step
+    from jexo.sim.batch import batch_rollout, device_mesh
     from jexo.sim.plan import stack_conditions
-    from jexo.sim.rollout import RolloutConfig, batch_rollout, device_mesh
     from jexo.sim.sweep import conditions, design, parse_spec
+    from jexo.sim.types import RolloutConfig
     from jexo.sim.x2_model import put_model
 
     if args.model:
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
                               f"subjects=4;random={batch};duration={args.duration}")
             conds = stack_conditions(conditions(design(spec), spec, config))
             run = functools.partial(batch_rollout, model, params, conds,
-                                    controller=controller, config=config, mesh=mesh)
+                                    step_fn=controller, config=config, mesh=mesh)
             try:
                 start = time.perf_counter()
                 jax.block_until_ready(run())

@@ -17,3 +17,7 @@ class CheckpointError(JexoError):
 
 class ConfigError(JexoError, ValueError):
     """A configuration or command is invalid."""
+
+
+class DistributedError(JexoError, RuntimeError):
+    """The processes of a distributed run could not join (the message names the coordinator)."""

@@ -46,9 +46,10 @@ def main(argv=None) -> int:
     from jexo.propagate.controller import step_config
     from jexo.propagate.step import step
     from jexo.sim import plots
+    from jexo.sim.batch import device_mesh
     from jexo.sim.findings import Protocol, markdown, run_protocol
-    from jexo.sim.rollout import RolloutConfig, device_mesh
     from jexo.sim.sweep import write_table
+    from jexo.sim.types import RolloutConfig
     from jexo.sim.x2_model import put_model
 
     params, meta = load_artefact(args.model)

@@ -1,4 +1,12 @@
-"""The sharded sweep path equals the unsharded one: 8 XLA host devices in a subprocess."""
+"""The sharded sweep path, bitwise: 8 XLA host devices in a subprocess.
+
+Like is compared with like: XLA compiles each per-device batch size (and a batch on one device
+without a mesh) to a different program, whose float32 results differ in the last bits, which
+foot contacts amplify to ~5e-3 over 1.5 s. Both runs here give each device one condition: the
+4 conditions padded to the 8 devices of one call, and 2 calls of 2 conditions on a 2-device
+mesh. Equal then means bitwise equal; a sharding bug (order, padding, replication, chunks)
+cannot hide in a tolerance.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +16,8 @@ import sys
 import textwrap
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
-from sim_tiny import run
 
 DEVICES = 8
 
@@ -19,18 +25,25 @@ CHILD = textwrap.dedent("""
     import sys
     import jax
     import numpy as np
-    from sim_tiny import run
-    from jexo.sim.rollout import device_mesh
+    import sim_tiny
+    from jexo.sim.batch import device_mesh
     assert len(jax.devices()) == {devices}, jax.devices()
-    rows, result = run(mesh=device_mesh())
-    leaves = jax.tree.leaves(result)
-    np.savez(sys.argv[1], *leaves)
+    padded_rows, padded = sim_tiny.run(mesh=device_mesh())  # 4 conditions, 8 devices
+    chunked_rows, chunked = sim_tiny.run(mesh=device_mesh(jax.devices()[:2]), chunk=2)
+    assert [r["k_scale"] for r in padded_rows] == [r["k_scale"] for r in chunked_rows]
+    np.savez(sys.argv[1], *jax.tree.leaves(padded))
+    np.savez(sys.argv[2], *jax.tree.leaves(chunked))
 """)
 
 
+def _load(path):
+    with np.load(path) as data:
+        return [data[f"arr_{i}"] for i in range(len(data.files))]
+
+
 @pytest.fixture(scope="module")
-def sharded(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sharded") / "result.npz"
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sharded")
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
                         f" --xla_force_host_platform_device_count={DEVICES}").strip()
@@ -38,21 +51,18 @@ def sharded(tmp_path_factory):
     tests = str(Path(__file__).parent)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [tests, env.get("PYTHONPATH")]))
     code = CHILD.format(devices=DEVICES)
-    done = subprocess.run([sys.executable, "-c", code, str(out)], env=env, capture_output=True,
-                          text=True, timeout=600)
+    paths = [out / "padded.npz", out / "chunked.npz"]
+    done = subprocess.run([sys.executable, "-c", code, *map(str, paths)], env=env,
+                          capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-4000:]
-    with np.load(out) as data:
-        return [data[f"arr_{i}"] for i in range(len(data.files))]
+    return [_load(p) for p in paths]
 
 
-def test_sharded_sweep_equals_unsharded(sharded):
-    _, result = run()  # one device, no mesh
-    leaves = jax.tree.leaves(result)
-    assert len(leaves) == len(sharded)
-    for mine, theirs in zip(leaves, sharded, strict=True):
-        # Each device runs the same per-condition program on its slice of the batch, but XLA
-        # vectorises a batch of 4 and a per-device batch of 1 differently: float32 results
-        # differ in the last bits (relative 1e-6), which foot contacts amplify over 1.5 s to
-        # relative ~2e-4 in a few samples (a foot load). XLA does not promise bitwise
-        # equality; a sharding bug (order, padding, replication) would show as O(1) errors.
-        np.testing.assert_allclose(np.asarray(mine), theirs, rtol=1e-3, atol=1e-4)
+def test_padded_and_chunked_sharded_sweeps_agree_bitwise(runs):
+    padded, chunked = runs
+    assert len(padded) == len(chunked) > 20
+    for mine, theirs in zip(padded, chunked, strict=True):
+        assert mine.shape[0] == 4  # the padding is dropped
+        np.testing.assert_array_equal(mine, theirs)
+    # The conditions differ (transparent, two stiffnesses): a mix-up would show.
+    assert not np.array_equal(padded[0][0], padded[0][3])

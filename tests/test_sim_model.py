@@ -2,22 +2,54 @@
 
 from __future__ import annotations
 
-import jax
+import os
+import subprocess
+import sys
+import textwrap
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
 
 from jexo.sim import model_path
 from jexo.sim.anthropometry import Body, segment_inertials
 from jexo.sim.x2_model import apply_body, body_leaves, layout, load_mj_model, put_model
 
 SECONDS = 1.0
-# MJX runs in float32, the C engine in float64; over 1000 steps with foot contacts, joint
-# friction and damping the joint angles and the root stay within this (observed 1e-6 rad on
-# a 2-core Xeon; float32 round-off grows with contact events, hence the margin).
-JOINT_TOLERANCE_RAD = 1e-4
+# MJX in float64 against the C engine (float64), the same algorithm (Newton, 4 iterations):
+# over 1000 steps with foot contacts, joint friction and damping they agree to ~4e-15 rad
+# (AMD EPYC, XLA:CPU). Round-off (1e-16 per operation, grown ~20-fold by the contacts here)
+# may grow 1e4 times more on another CPU and stay below this; a physics difference (1 % more
+# joint damping moves the joints by >1e-4 rad, asserted) is far above it. In float32 the
+# contacts amplify round-off to ~4e-4 rad, which would hide such differences.
+JOINT_TOLERANCE_RAD = 1e-10
+
+# MJX in float64 runs in its own process with JAX_ENABLE_X64=1: under the `jax.enable_x64`
+# context manager alone part of the computation stays float32 (observed: 1.6e-2 rad).
+MJX_FLOAT64 = textwrap.dedent("""
+    import sys
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+    from jexo.sim.x2_model import load_mj_model
+    assert jax.config.jax_enable_x64
+    inputs = np.load(sys.argv[1])
+    mx = mjx.put_model(load_mj_model())
+    dx = mjx.make_data(mx).replace(qpos=jnp.asarray(inputs["qpos0"]))
+
+    @jax.jit
+    def run(dx, ctrl):
+        def one(d, u):
+            d = mjx.step(mx, d.replace(ctrl=u))
+            return d, d.qpos
+        return jax.lax.scan(one, dx, ctrl)[1]
+
+    qpos = np.asarray(run(dx, jnp.asarray(inputs["ctrl"])))
+    assert qpos.dtype == np.float64, qpos.dtype
+    np.save(sys.argv[2], qpos)
+""")
 
 
 def test_plain_mujoco_loads_the_model():
@@ -70,32 +102,45 @@ def _torques(m, lay, steps):
     return ctrl
 
 
-def test_mjx_agrees_with_the_c_engine_over_one_second():
+def _c_engine(m, qpos0, ctrl):
+    """qpos per step of MuJoCo's C engine, and the number of steps with a contact."""
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos0
+    qpos = np.empty((len(ctrl), m.nq))
+    contact_steps = 0
+    for i, u in enumerate(ctrl):
+        data.ctrl[:] = u
+        mujoco.mj_step(m, data)
+        qpos[i] = data.qpos
+        contact_steps += data.ncon > 0
+    return qpos, contact_steps
+
+
+def _mjx_float64(qpos0, ctrl, tmp_path):
+    """qpos per step of MJX in float64 (a child process with JAX_ENABLE_X64=1)."""
+    inputs, output = tmp_path / "inputs.npz", tmp_path / "qpos.npy"
+    np.savez(inputs, qpos0=qpos0, ctrl=ctrl)
+    env = dict(os.environ, JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, "-c", MJX_FLOAT64, str(inputs), str(output)],
+                          env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-4000:]
+    return np.load(output)
+
+
+def test_mjx_agrees_with_the_c_engine_over_one_second(tmp_path):
     m, lay = load_mj_model(), layout()
     steps = int(round(SECONDS / m.opt.timestep))
     qpos0, ctrl = _standing_pose(m, lay), _torques(m, lay, steps)
 
-    data = mujoco.MjData(m)
-    data.qpos[:] = qpos0
-    c_qpos = np.empty((steps, m.nq))
-    contact_steps = 0
-    for i in range(steps):
-        data.ctrl[:] = ctrl[i]
-        mujoco.mj_step(m, data)
-        c_qpos[i] = data.qpos
-        contact_steps += data.ncon > 0
+    c_qpos, contact_steps = _c_engine(m, qpos0, ctrl)
+    # The tolerance sees a physics difference: 1 % more joint damping moves the joints by
+    # far more than it.
+    damped = load_mj_model()
+    damped.dof_damping[:] *= 1.01
+    physics_change = np.abs(_c_engine(damped, qpos0, ctrl)[0] - c_qpos).max()
+    assert physics_change > 1e3 * JOINT_TOLERANCE_RAD, physics_change
 
-    mx = mjx.put_model(m)
-    dx = mjx.make_data(mx).replace(qpos=jnp.asarray(qpos0, jnp.float32))
-
-    @jax.jit
-    def run(dx, ctrl):
-        def one(d, u):
-            d = mjx.step(mx, d.replace(ctrl=u))
-            return d, d.qpos
-        return jax.lax.scan(one, dx, ctrl)[1]
-
-    j_qpos = np.asarray(run(dx, jnp.asarray(ctrl, jnp.float32)))
+    j_qpos = _mjx_float64(qpos0, ctrl, tmp_path)
     print(f"contact on {contact_steps} of {steps} steps")
     assert contact_steps > steps // 2, "the comparison should include foot contacts"
     joints = np.concatenate([lay.joint_qpos, lay.ankle_qpos])

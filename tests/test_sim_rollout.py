@@ -8,7 +8,8 @@ from sim_tiny import run
 
 from jexo.names import WINDOW_LENGTH
 from jexo.sim.metrics import finalize, init_accumulator
-from jexo.sim.rollout import GRID_US, RolloutConfig
+from jexo.sim.stages import GRID_US
+from jexo.sim.types import RolloutConfig
 
 METRICS = set(finalize(init_accumulator()))
 

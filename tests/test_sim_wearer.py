@@ -20,9 +20,10 @@ from jexo.data.synthetic.terrain import Segment
 from jexo.names import FEATURES, JOINTS
 from jexo.propagate.command import CommandArrays
 from jexo.propagate.step import Reference
+from jexo.sim.batch import batch_rollout
 from jexo.sim.plan import stack_conditions
-from jexo.sim.rollout import RolloutConfig, batch_rollout
 from jexo.sim.sweep import _cohort, add_tracking, conditions, design, parse_spec
+from jexo.sim.types import RolloutConfig
 from jexo.sim.x2_model import put_model
 from jexo.x2_constants import D_S, K_S
 
@@ -70,7 +71,7 @@ def run_playback(text: str):
     index = np.arange(config.updates, dtype=np.float32)
     conds = [c._replace(command=CommandArrays(c.command.mask, c.command.values, index))
              for c in conds]
-    result = batch_rollout(put_model(), params, stack_conditions(conds), controller=playback,
+    result = batch_rollout(put_model(), params, stack_conditions(conds), step_fn=playback,
                            config=config)
     rows = [dict(r) for r in rows]
     add_tracking(rows, spec, result.trace)

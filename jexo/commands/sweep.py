@@ -33,12 +33,33 @@ def add_arguments(parser) -> None:
                         help="MJX backend (warp needs a CUDA GPU and mujoco-warp)")
     parser.add_argument("--samples", type=int, default=None,
                         help="Monte-Carlo samples per controller step (default: artefact's)")
+    group = parser.add_argument_group(
+        "distributed", "one sweep over several processes / hosts (jax.distributed); every "
+        "process runs the same command, process 0 writes the results")
+    group.add_argument("--distributed", action="store_true",
+                       help="join a multi-process run: auto-detected under SLURM and Open "
+                            "MPI, or given by the three options below")
+    group.add_argument("--coordinator", metavar="HOST:PORT",
+                       help="address of process 0 (implies --distributed)")
+    group.add_argument("--num-processes", type=int, metavar="N", help="processes in the run")
+    group.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
+    group.add_argument("--join-timeout", type=int, default=300, metavar="S",
+                       help="seconds a process waits for the others to join (default 300)")
 
 
 def run(args) -> int:
     import functools
-    import json
+    import time
     from pathlib import Path
+
+    started = time.perf_counter()
+    distributed = args.distributed or any(
+        x is not None for x in (args.coordinator, args.num_processes, args.process_id))
+    if distributed:  # before anything touches a jax backend
+        from jexo.sim.distributed import initialize
+
+        initialize(args.coordinator, args.num_processes, args.process_id,
+                   timeout_s=args.join_timeout)
 
     import jax
 
@@ -46,20 +67,26 @@ def run(args) -> int:
     from jexo.propagate.controller import step_config
     from jexo.propagate.step import step
     from jexo.sim import plots
-    from jexo.sim.rollout import RolloutConfig, device_mesh
-    from jexo.sim.sweep import SCALARS, parse_spec, run_sweep, write_table
+    from jexo.sim.batch import device_mesh
+    from jexo.sim.sweep import SCALARS, parse_spec, run_sweep, write_json, write_table
+    from jexo.sim.types import RolloutConfig
     from jexo.sim.x2_model import put_model
 
     spec = parse_spec(args.grid)
     params, meta = load_artefact(args.model)
     overrides = {} if args.samples is None else {"n_samples": args.samples}
-    controller = functools.partial(step, config=step_config(meta, **overrides))
+    step_fn = functools.partial(step, config=step_config(meta, **overrides))
     config = RolloutConfig(duration_s=spec.duration_s, impl=args.impl)
-    mesh = device_mesh() if len(jax.devices()) > 1 else None
-    print(f"jexo sweep: {args.grid!r} on {len(jax.devices())} {jax.devices()[0].platform} "
-          f"device(s), impl={args.impl}")
-    rows, result = run_sweep(put_model(args.impl), params, controller, spec, config=config,
+    mesh = device_mesh() if jax.device_count() > 1 else None
+    where = (f"{jax.process_count()} processes x {jax.local_device_count()}"
+             if distributed else f"{jax.device_count()}")
+    if jax.process_index() == 0:
+        print(f"jexo sweep: {args.grid!r} on {where} {jax.devices()[0].platform} "
+              f"device(s), impl={args.impl}")
+    rows, result = run_sweep(put_model(args.impl), params, step_fn, spec, config=config,
                              chunk=args.chunk, mesh=mesh)
+    if rows is None:  # not process 0: it writes the table
+        return 0
     out = Path(args.out)
     paths = write_table(rows, out)
     swept = [k for k in spec.factors if k not in SCALARS]
@@ -69,7 +96,7 @@ def run(args) -> int:
     plots.plot_power_cycle(result.trace, out / "power_cycle.png")
     plots.plot_commanded_vs_realized(rows, out / "commanded_vs_realized.png", title=args.grid)
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+        write_json(rows, args.json)
     keys = ("power_hip", "power_knee", "rom_hip", "rom_knee", "fell", "realized_step_length",
             "realized_step_clearance", "realized_step_velocity", "stair_height_error_max")
     print(" | ".join(["condition".ljust(30), *keys]))
@@ -77,5 +104,6 @@ def run(args) -> int:
         print(" | ".join([label[:30].ljust(30),
                           *(f"{row[k]:.3g}" if k in row else "-" for k in keys)]))
     print(f"wrote {paths['json']}, {paths['csv']}, {out / 'kinematics.png'}, "
-          f"{out / 'power_cycle.png'}, {out / 'commanded_vs_realized.png'}")
+          f"{out / 'power_cycle.png'}, {out / 'commanded_vs_realized.png'} "
+          f"({time.perf_counter() - started:.1f} s)")
     return 0

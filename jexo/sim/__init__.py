@@ -2,11 +2,14 @@
 
 Modules: ``anthropometry`` (segment inertials), ``x2_model`` (the MJX model per subject),
 ``terrain`` (level, ramps, stairs), ``human`` (the virtual wearer, from healthy and self-willed
-to weak and guided, and the harness), ``plan`` (conditions: intent, harness path, command
-schedule), ``rollout`` (one closed loop as a ``lax.scan``, vmapped and sharded over
-conditions), ``metrics``, ``tracking`` (the stride features walked, by the logs' definitions),
-``sweep`` (designs, tables), ``findings`` (the paper's findings per subject), ``plots`` (the
-paper's Figs. 2, 4, 5; commanded vs realized) and ``scenario`` (the Fig. 2 protocol, stairs).
+to weak and guided, and the harness), ``types`` (a condition, its plan, the rollout's settings,
+trace and result), ``plan`` (conditions: intent, harness path, command schedule), ``stages``
+(the loop's per-tick stages: sensors, exo torque, wearer, harness, physics, window, metrics),
+``rollout`` (one closed loop as a ``lax.scan`` of the stages), ``batch`` (vmapped and sharded
+over conditions), ``metrics``, ``tracking`` (the stride features walked, by the logs'
+definitions), ``sweep`` (designs, tables), ``findings`` (the paper's findings per subject),
+``plots`` (the paper's Figs. 2, 4, 5; commanded vs realized) and ``scenario`` (the Fig. 2
+protocol, stairs).
 """
 
 from __future__ import annotations

@@ -58,12 +58,14 @@ def protocol_rows(protocol: Protocol) -> list[dict]:
     return rows
 
 
-def run_protocol(model, params, controller, protocol: Protocol = Protocol(), *,
+def run_protocol(model, params, step_fn, protocol: Protocol = Protocol(), *,
                  config=None, chunk: int = 64, mesh=None, progress: bool = True):
     """Run the protocol; returns (rows with metrics and tracking, summary dict)."""
     spec = SweepSpec({}, protocol.duration_s, protocol.seed)
-    rows, _ = run_rows(model, params, controller, protocol_rows(protocol), spec,
+    rows, _ = run_rows(model, params, step_fn, protocol_rows(protocol), spec,
                        config=config, chunk=chunk, mesh=mesh, progress=progress)
+    if rows is None:  # a process other than 0 of a distributed run: no table here
+        return None, None
     return rows, summarize(rows, protocol)
 
 

@@ -128,7 +128,7 @@ def finalize(acc: Accumulator) -> dict[str, np.ndarray]:
 
 
 def trace_summary(trace, start_s: float, end_s: float) -> dict[str, float]:
-    """Metrics of one loop's trace (unbatched :class:`jexo.sim.rollout.Trace`) in a window.
+    """Metrics of one loop's trace (unbatched :class:`jexo.sim.types.Trace`) in a window.
 
     Used for scenarios, whose segments change settings mid-walk: per joint kind (hip, knee;
     both legs averaged) the mean interaction power [W], ROM [rad], RMS velocity [rad/s];

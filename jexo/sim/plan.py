@@ -15,8 +15,8 @@ import numpy as np
 
 from jexo.propagate.command import Command, CommandArrays, as_command_arrays
 from jexo.sim.anthropometry import Body
-from jexo.sim.rollout import PLAN_RATE_HZ, Condition, Plan, RolloutConfig
 from jexo.sim.terrain import from_footholds, ramp_from_footholds
+from jexo.sim.types import PLAN_RATE_HZ, Condition, Plan, RolloutConfig
 from jexo.sim.x2_model import body_leaves, layout, load_mj_model
 
 ANKLE_LIMIT_RAD = 0.6  # x2.xml ankle range
@@ -151,15 +151,19 @@ def make_condition(body: Body, plan: Plan, terrain: np.ndarray, *,
     )
 
 
-def stack_conditions(conditions: Sequence[Condition]) -> Condition:
+def stack_conditions(conditions: Sequence[Condition], length: int | None = None) -> Condition:
     """Stack conditions along a new leading axis.
 
-    Shorter plans are padded to the longest by holding their last sample (which is what the
-    rollout's interpolation does beyond a plan's end anyway).
+    Shorter plans are padded to the longest (or to ``length`` samples) by holding their last
+    sample (which is what the rollout's interpolation does beyond a plan's end anyway).
     """
     import jax
 
     longest = max(c.plan.q.shape[0] for c in conditions)
+    if length is not None:
+        if length < longest:
+            raise ValueError(f"plans of {longest} samples do not fit length {length}")
+        longest = length
 
     def hold(plan):
         return Plan(*(np.concatenate([x, np.repeat(x[-1:], longest - x.shape[0], 0)])

@@ -1,6 +1,6 @@
 """Figures like the paper's: kinematics per feature setting (Fig. 4), interaction power over
 the gait cycle (Fig. 5), features over time through scenario changes (Fig. 2). Matplotlib
-(Agg), PNG files; inputs are the rollout's :class:`~jexo.sim.rollout.Trace` arrays."""
+(Agg), PNG files; inputs are the rollout's :class:`~jexo.sim.types.Trace` arrays."""
 
 from __future__ import annotations
 

@@ -45,7 +45,7 @@ def paper_protocol(stage_s: float = 8.0) -> tuple[Stage, ...]:
     )
 
 
-def run_scenario(model, params, controller, stages=None, *, subject=None, config=None,
+def run_scenario(model, params, step_fn, stages=None, *, subject=None, config=None,
                  seed: int = 0, stairs: bool = True, strength: float = 1.0,
                  guidance: float = 0.0) -> dict:
     """Run ``stages`` (default :func:`paper_protocol`) as one loop, then stairs up and down.
@@ -59,10 +59,11 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
 
     from jexo.data.synthetic.subjects import make_subject
     from jexo.data.synthetic.terrain import Segment
+    from jexo.sim.batch import batch_rollout
     from jexo.sim.metrics import trace_summary
     from jexo.sim.plan import intent_plan, make_condition, stack_conditions
-    from jexo.sim.rollout import RolloutConfig, batch_rollout
     from jexo.sim.sweep import INTENT_PAD_S
+    from jexo.sim.types import RolloutConfig
 
     stages = tuple(stages or paper_protocol())
     subject = subject or make_subject("scenario")
@@ -81,7 +82,7 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
                                closed_loop=[float(stages[i].closed) for i in stage_of],
                                strength=strength, guidance=guidance, seed=seed)
     result = batch_rollout(model, params, stack_conditions([condition]),
-                           controller=controller, config=config)
+                           step_fn=step_fn, config=config)
     trace = jax.tree.map(lambda x: np.asarray(x)[0], result.trace)
     out = []
     for stage, end in zip(stages, ends, strict=True):
@@ -91,7 +92,7 @@ def run_scenario(model, params, controller, stages=None, *, subject=None, config
     report = {"stages": out, "trace": trace}
     if stairs:
         report["stairs"], report["stairs_traces"] = run_stairs(
-            model, params, controller, subject=subject, config=config, seed=seed,
+            model, params, step_fn, subject=subject, config=config, seed=seed,
             strength=strength, guidance=guidance)
     return report
 
@@ -101,7 +102,7 @@ STAIR_SPEED_M_S = 0.2
 APPROACH_S, STAIRS_S, LANDING_S = 2.0, 3.0, 2.0  # 0.6 m of stairs: 2-3 steps of 0.28 m
 
 
-def run_stairs(model, params, controller, *, subject=None, config=None, seed: int = 0,
+def run_stairs(model, params, step_fn, *, subject=None, config=None, seed: int = 0,
                rise_m: float = STAIR_RISE_M, strength: float = 1.0, guidance: float = 0.0):
     """Closed-loop stairs up and down (level approach, stairs, landing), in one batch.
 
@@ -116,10 +117,11 @@ def run_stairs(model, params, controller, *, subject=None, config=None, seed: in
     from jexo.data.synthetic.terrain import Segment
     from jexo.data.synthetic.terrain import stairs as staircase
     from jexo.sim import tracking
+    from jexo.sim.batch import batch_rollout
     from jexo.sim.metrics import trace_summary
     from jexo.sim.plan import intent_plan, make_condition, stack_conditions
-    from jexo.sim.rollout import RolloutConfig, batch_rollout
     from jexo.sim.sweep import INTENT_PAD_S
+    from jexo.sim.types import RolloutConfig
 
     subject = subject or make_subject("scenario")
     total = APPROACH_S + STAIRS_S + LANDING_S
@@ -133,7 +135,7 @@ def run_stairs(model, params, controller, *, subject=None, config=None, seed: in
         plans.append(plan)
         conds.append(make_condition(body, plan, terrain, config=config, seed=seed,
                                     strength=strength, guidance=guidance))
-    result = batch_rollout(model, params, stack_conditions(conds), controller=controller,
+    result = batch_rollout(model, params, stack_conditions(conds), step_fn=step_fn,
                            config=config)
     traces = jax.tree.map(np.asarray, result.trace)
     out = []

@@ -231,44 +231,137 @@ def add_tracking(rows: list[dict], spec: SweepSpec, trace, *,
                                                 else float("nan"))
 
 
-def run_sweep(model, params, controller, spec: SweepSpec, *, config=None, chunk: int = 64,
+def run_sweep(model, params, step_fn, spec: SweepSpec, *, config=None, chunk: int = 64,
               mesh=None, progress: bool = True):
     """Run every condition of ``spec``; returns (rows with metrics, stacked Result).
 
     Conditions run ``chunk`` at a time (the last chunk padded, so one compiled shape serves
-    all); ``mesh`` shards each chunk over its devices (:func:`jexo.sim.rollout.device_mesh`).
+    all); ``mesh`` shards each chunk over its devices (:func:`jexo.sim.batch.device_mesh`),
+    of one process or, after :func:`jexo.sim.distributed.initialize`, of all of them.
     """
-    return run_rows(model, params, controller, design(spec), spec, config=config, chunk=chunk,
+    return run_rows(model, params, step_fn, design(spec), spec, config=config, chunk=chunk,
                     mesh=mesh, progress=progress)
 
 
-def run_rows(model, params, controller, rows: list[dict], spec: SweepSpec, *, config=None,
+def run_rows(model, params, step_fn, rows: list[dict], spec: SweepSpec, *, config=None,
              chunk: int = 64, mesh=None, progress: bool = True):
-    """:func:`run_sweep` for design rows made elsewhere (``spec`` gives seed and duration)."""
-    import jax
-    from tqdm import tqdm
+    """:func:`run_sweep` for design rows made elsewhere (``spec`` gives seed and duration).
 
+    With a mesh, ``chunk`` is rounded up to a multiple of its devices and each process builds
+    and places only its own rows of each chunk (:func:`jexo.sim.batch.local_rows`); the
+    results are gathered onto every process. Over several processes only process 0 computes
+    the table (the others get ``None`` for it) and each process logs its share and progress.
+    """
+    import time
+
+    import jax
+
+    from jexo.sim import batch as batching
     from jexo.sim.metrics import finalize
     from jexo.sim.plan import stack_conditions
-    from jexo.sim.rollout import RolloutConfig, batch_rollout
+    from jexo.sim.types import RolloutConfig
 
     config = config or RolloutConfig(duration_s=spec.duration_s)
-    conds = conditions(rows, spec, config)
-    chunk = max(1, min(chunk, len(conds)))
+    n = len(rows)
+    chunk = max(1, min(chunk, n))
+    if mesh is not None:
+        chunk = batching.padded_batch(chunk, mesh)
+    share = np.arange(chunk) if mesh is None else batching.local_rows(mesh, chunk)
+    log = _Progress(n, chunk, share, progress)
     results = []
-    starts = range(0, len(conds), chunk)
-    for start in tqdm(starts, desc="sweep", unit="chunk", disable=not progress):
-        part = conds[start:start + chunk]
-        part = part + [part[-1]] * (chunk - len(part))
-        result = batch_rollout(model, params, stack_conditions(part), controller=controller,
-                               config=config, mesh=mesh)
+    for start in range(0, n, chunk):
+        index = np.minimum(start + share, n - 1)  # a last, short chunk repeats the last row
+        local = conditions([rows[i] for i in index], spec, config)
+        length = _agreed_max(max(c.plan.q.shape[0] for c in local))
+        stacked = stack_conditions(local, length=length)
+        if mesh is None:
+            result = batching.batch_rollout(model, params, stacked, step_fn=step_fn,
+                                            config=config)
+        else:
+            result = batching.sharded_rollout(model, params, stacked, batch=chunk,
+                                              step_fn=step_fn, config=config, mesh=mesh)
         results.append(jax.tree.map(np.asarray, result))
-    result = jax.tree.map(lambda *xs: np.concatenate(xs)[:len(conds)], *results)
+        log.chunk_done(start)
+    result = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *results)
+    log.close()
+    if jax.process_index() != 0:
+        return None, result
+    started = time.perf_counter()
     values = finalize(result.acc)
     table = [row | {k: _plain(v[i]) for k, v in values.items()} for i, row in enumerate(rows)]
     if result.trace is not None:
         add_tracking(table, spec, result.trace)
+    log.note(f"table of {n} rows in {time.perf_counter() - started:.1f} s")
     return table, result
+
+
+def _agreed_max(value: int) -> int:
+    """The largest ``value`` over all processes (plans are padded to one length)."""
+    import jax
+
+    if jax.process_count() == 1:
+        return value
+    from jax.experimental import multihost_utils
+
+    return int(np.max(multihost_utils.process_allgather(np.int32(value))))
+
+
+class _Progress:
+    """A progress bar on one process; log lines of each process's share over several."""
+
+    def __init__(self, n: int, chunk: int, share: np.ndarray, enabled: bool):
+        import time
+
+        import jax
+        from tqdm import tqdm
+
+        self.n, self.chunk, self.share, self.enabled = n, chunk, share, enabled
+        self.chunks = -(-n // chunk)
+        self.start = time.perf_counter()
+        self.first = None
+        self.process, self.processes = jax.process_index(), jax.process_count()
+        self.bar = None
+        if self.processes == 1:
+            self.bar = tqdm(total=self.chunks, desc="sweep", unit="chunk", disable=not enabled)
+        else:
+            self.note(f"{n} conditions in {self.chunks} chunks of {chunk} over "
+                      f"{jax.device_count()} devices; this process rolls out rows "
+                      f"{share[0]}-{share[-1]} of each chunk on {jax.local_device_count()} "
+                      f"{jax.local_devices()[0].platform} device(s)")
+
+    def note(self, text: str) -> None:
+        if self.processes > 1:
+            import sys
+
+            print(f"[process {self.process}/{self.processes}] {text}", file=sys.stderr,
+                  flush=True)
+
+    def chunk_done(self, start: int) -> None:
+        import time
+
+        elapsed = time.perf_counter() - self.start
+        if self.first is None:
+            self.first = elapsed
+        if self.bar is not None:
+            self.bar.update()
+            return
+        done = min(start + self.chunk, self.n)
+        self.note(f"chunk {start // self.chunk + 1}/{self.chunks} gathered: {done} of "
+                  f"{self.n} conditions after {elapsed:.1f} s")
+
+    def close(self) -> None:
+        import time
+
+        self.total = time.perf_counter() - self.start
+        if self.bar is not None:
+            self.bar.close()
+        summary = f"first rows after {self.first:.1f} s, all {self.n} after {self.total:.1f} s"
+        if self.processes > 1:
+            self.note(summary)
+        elif self.enabled:
+            import sys
+
+            print(f"sweep: {summary}", file=sys.stderr, flush=True)
 
 
 def _plain(x):
@@ -277,15 +370,34 @@ def _plain(x):
 
 
 def write_table(rows: list[dict], out_dir: str | Path) -> dict[str, Path]:
-    """Write ``results.json`` and ``results.csv`` into ``out_dir``; returns their paths."""
+    """Write ``results.json`` and ``results.csv`` into ``out_dir`` (atomically); their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "results.json", "csv": out / "results.csv"}
-    plain = [{k: None if isinstance(v, float) and v != v else v for k, v in r.items()}
-             for r in rows]  # NaN (not measured) as JSON null
-    paths["json"].write_text(json.dumps(plain, indent=1) + "\n")
+    write_json(rows, paths["json"])
     columns = list(dict.fromkeys(c for r in rows for c in r))  # rows may differ (stairs)
     lines = [",".join(columns)]
     lines += [",".join("" if r.get(c) is None else str(r[c]) for c in columns) for r in rows]
-    paths["csv"].write_text("\n".join(lines) + "\n")
+    _write_atomically(paths["csv"], "\n".join(lines) + "\n")
     return paths
+
+
+def write_json(rows: list[dict], path: str | Path) -> None:
+    """The rows as a JSON list (NaN, not measured, as null), written atomically."""
+    plain = [{k: None if isinstance(v, float) and v != v else v for k, v in r.items()}
+             for r in rows]
+    _write_atomically(Path(path), json.dumps(plain, indent=1) + "\n")
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,6 +1,6 @@
 """Command tracking: what the simulated wearer actually walked, by the logs' own definitions.
 
-A closed loop's trace (:class:`jexo.sim.rollout.Trace`) holds the joint angles, the trunk
+A closed loop's trace (:class:`jexo.sim.types.Trace`) holds the joint angles, the trunk
 pitch and the foot-plate loads; from them the stride features are measured exactly as the
 data pipeline measures a log (:mod:`jexo.data.events`: heel strikes from the foot-plate
 loads; :mod:`jexo.data.kinematics`: the ankles by forward kinematics with the wearer's
@@ -75,7 +75,7 @@ def phase_strikes(time, phase) -> dict:
 
 
 def intended_strides(plan, thigh_m: float, shank_m: float, rate_hz: float = 100.0):
-    """The wearer's own intent's strides and landings (a :class:`jexo.sim.rollout.Plan`)."""
+    """The wearer's own intent's strides and landings (a :class:`jexo.sim.types.Plan`)."""
     time = np.arange(plan.q.shape[0]) / rate_hz
     return strides_from_events(time, plan.q, plan.harness[:, 2],
                                phase_strikes(time, plan.phase), thigh_m, shank_m)

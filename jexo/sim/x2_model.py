@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -104,8 +105,12 @@ def layout() -> Layout:
 
 
 def put_model(impl: str = "jax") -> mjx.Model:
-    """The default subject's model on the default device, for MJX backend ``impl``."""
-    return mjx.put_model(load_mj_model(), impl=impl)
+    """The default subject's model on the default device, for MJX backend ``impl``.
+
+    This process's first device (mjx's own default, ``jax.devices()[0]``, belongs to process 0
+    in a multi-process run).
+    """
+    return mjx.put_model(load_mj_model(), impl=impl, device=jax.local_devices()[0])
 
 
 def body_leaves(body: Body) -> dict[str, np.ndarray]:

@@ -1,0 +1,66 @@
+"""Sweeps over several processes and hosts: JAX's multi-process runtime, nothing home-made.
+
+:func:`initialize` joins this process to the others through ``jax.distributed.initialize``
+(auto-detected under SLURM and Open MPI, or an explicit coordinator ``HOST:PORT``, process
+count and id). After it, ``jax.devices()`` holds every process's devices,
+:func:`jexo.sim.batch.device_mesh` spans them and :func:`jexo.sim.sweep.run_sweep` gives each
+process its share of every chunk: it builds and places only its own conditions
+(``jax.make_array_from_process_local_data``), every device runs the same per-device program
+(on CPU the processes gather the results with JAX's gloo collectives) and process 0 alone
+writes the table.
+"""
+
+from __future__ import annotations
+
+import os
+
+from jexo.errors import DistributedError
+
+JOIN_TIMEOUT_S = 300  # jax's own default: how long a process waits for the others
+
+
+def initialize(coordinator: str | None = None, num_processes: int | None = None,
+               process_id: int | None = None, *, timeout_s: int = JOIN_TIMEOUT_S) -> None:
+    """Join the distributed run (before anything else touches jax's backends).
+
+    With no ``coordinator`` the cluster is auto-detected (SLURM, Open MPI); otherwise all
+    three arguments are needed. A process that cannot join within ``timeout_s`` raises
+    :class:`jexo.errors.DistributedError` naming the coordinator.
+    """
+    import jax
+
+    if coordinator is not None and (num_processes is None or process_id is None):
+        raise DistributedError(f"--coordinator {coordinator} needs --num-processes and "
+                               "--process-id")
+    if coordinator is None and (num_processes is not None or process_id is not None):
+        raise DistributedError("--num-processes and --process-id need --coordinator "
+                               "HOST:PORT (or neither, to auto-detect SLURM / Open MPI)")
+    if process_id is not None and not 0 <= process_id < num_processes:
+        raise DistributedError(f"--process-id {process_id} is not in 0..{num_processes - 1}")
+    where = coordinator or _detected_coordinator()
+    try:
+        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                                   process_id=process_id, initialization_timeout=timeout_s)
+    except Exception as err:  # jax raises RuntimeError / XlaRuntimeError / ValueError
+        who = "" if process_id is None else f"process {process_id} of {num_processes} "
+        raise DistributedError(
+            f"{who}could not join the distributed run at coordinator {where} within "
+            f"{timeout_s} s: is process 0 running there, and do all processes agree on the "
+            f"address and the process count? ({type(err).__name__}: "
+            f"{str(err).splitlines()[0] if str(err) else ''})") from err
+
+
+def _detected_coordinator() -> str:
+    """What auto-detection will use, for error messages."""
+    if "SLURM_JOB_ID" in os.environ:
+        return f"(SLURM job {os.environ['SLURM_JOB_ID']}: the first node, auto-detected)"
+    if "OMPI_MCA_orte_hnp_uri" in os.environ or "OMPI_COMM_WORLD_SIZE" in os.environ:
+        return "(Open MPI: auto-detected)"
+    return "(none given and no SLURM / Open MPI environment found)"
+
+
+def is_main_process() -> bool:
+    """Process 0: the one that writes tables, plots and JSON."""
+    import jax
+
+    return jax.process_index() == 0
