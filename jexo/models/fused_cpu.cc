@@ -241,8 +241,18 @@ inline VF ExpV(VF x) {
   return p * (VF)((n + 127) << 23);
 }
 
-inline VF SigmoidPV(VF z) { return 1.0f / (1.0f + ExpV(-z)); }
-inline VF TanhPV(VF z) { return 1.0f - 2.0f / (1.0f + ExpV(z + z)); }
+// 1 / d for d >= 1: the hardware estimate and one Newton step (~1e-7 relative) where there
+// is one (a divide is ~4x its cost on AVX2 and sits on the LSTM's critical path), else 1 / d.
+inline VF Reciprocal(VF d) {
+#ifdef __AVX2__
+  const VF r = (VF)_mm256_rcp_ps((__m256)d);
+  return r * (2.0f - d * r);
+#else
+  return 1.0f / d;
+#endif
+}
+inline VF SigmoidPV(VF z) { return Reciprocal(1.0f + ExpV(-z)); }
+inline VF TanhPV(VF z) { return 1.0f - 2.0f * Reciprocal(1.0f + ExpV(z + z)); }
 
 inline VF ActV(VF v, int act) {
   if (act == kRelu) return MaxV(v, VF{});
@@ -284,12 +294,14 @@ inline void TileP(const float* a, int64_t lda, const W* w, int64_t ldw, const fl
     for (int v = 0; v < NV; ++v) StoreV(c + r * ldc + j0 + kLanes * v, ActV(acc[r][v], act));
 }
 
-// R rows (R <= 4) over all n_dim columns: blocks of 12 / R vectors, then single vectors,
+// R rows (R <= 6) over all n_dim columns: blocks of kNv vectors, then single vectors,
 // then a scalar tail for columns past the last full vector.
 template <int R, typename W>
 void RowsP(const float* a, int64_t lda, const W* w, const float* bias, int64_t k_dim,
            int64_t n_dim, float* c, int64_t ldc, int act) {
-  constexpr int kNv = R == 1 ? 8 : 12 / R;  // one row: 8 accumulators hide the FMA latency
+  // 6 rows x 2 vectors (12 accumulators, 8 loads per 12 FMAs: FMA-bound) divides every CPM
+  // and LSTM width; one row: 8 accumulators hide the FMA latency.
+  constexpr int kNv = R == 1 ? 8 : (R >= 4 ? 2 : 4);
   constexpr int64_t kBlock = kNv * kLanes;
   int64_t j0 = 0;
   for (; j0 + kBlock <= n_dim; j0 += kBlock)
@@ -393,16 +405,18 @@ void GemmTile(const float* a, int64_t lda, const float* w, const float* bias, in
     for (int r = 0; r < R; ++r)
       for (int64_t j = 0; j < n_dim; ++j) c[r * ldc + j] = std::tanh(c[r * ldc + j]);
 #else
-  constexpr int kRows = R < 4 ? R : 4;
-  for (int r0 = 0; r0 < R; r0 += kRows)
-    RowsP<kRows>(a + r0 * lda, lda, w, bias, k_dim, n_dim, c + r0 * ldc, ldc, act);
+  RowsP<R>(a, lda, w, bias, k_dim, n_dim, c, ldc, act);
 #endif
 }
 
-// All rows: tiles of 8, the remainder one row at a time.
+// All rows: tiles of 8 (6 with the portable SIMD: its 16 registers), then 4, 2, 1 rows.
 void Gemm(const float* a, int64_t lda, int64_t rows, const float* w, const float* bias,
           int64_t k_dim, int64_t n_dim, float* c, int64_t ldc, int act) {
   int64_t r = 0;
+#ifdef JEXO_PORTABLE_SIMD
+  for (; r + 6 <= rows; r += 6)
+    GemmTile<6>(a + r * lda, lda, w, bias, k_dim, n_dim, c + r * ldc, ldc, act);
+#endif
   for (; r + 8 <= rows; r += 8)
     GemmTile<8>(a + r * lda, lda, w, bias, k_dim, n_dim, c + r * ldc, ldc, act);
   if (r + 4 <= rows) {
@@ -484,6 +498,33 @@ inline void RecurrentStepP(const float* p, const float* w, const float* h, float
 }
 #endif
 
+#ifdef JEXO_PORTABLE_SIMD
+// One direction over all T steps: its recurrent kernel (16 KB at H = 32) stays in a 32 KB
+// L1, where both directions' interleaved (32 KB) streamed from L2 every step; with 16
+// registers the matvec is throughput-bound already, so the interleave bought nothing.
+template <int H>
+void RecurrenceDirP(const float* proj, const float* w, int64_t steps, int d, float* y,
+                    int64_t ldy) {
+  constexpr int kG4 = 4 * H;
+  alignas(64) float h[H] = {}, c[H] = {}, z[kG4];
+  for (int64_t s = 0; s < steps; ++s) {
+    const int64_t t = d == 0 ? s : steps - 1 - s;
+    RecurrentStepP<H>(proj + (d * steps + t) * kG4, w, h, z);
+    for (int j = 0; j < H; j += kLanes) {
+      const VF i = SigmoidPV(LoadV(z + j));
+      const VF f = SigmoidPV(LoadV(z + H + j));
+      const VF g = TanhPV(LoadV(z + 2 * H + j));
+      const VF o = SigmoidPV(LoadV(z + 3 * H + j));
+      const VF cj = f * LoadV(c + j) + i * g;
+      StoreV(c + j, cj);
+      const VF hj = o * TanhPV(cj);
+      StoreV(h + j, hj);
+      StoreV(y + t * ldy + d * H + j, hj);
+    }
+  }
+}
+#endif
+
 // Both directions of one bidirectional layer over T steps, interleaved so that one
 // direction's gates overlap the other's matvec (a lone step is latency-bound). proj
 // (2, T, 4H) holds bias + input projection per direction in sequence time order; direction
@@ -491,6 +532,12 @@ inline void RecurrentStepP(const float* p, const float* w, const float* h, float
 template <int H>
 void Recurrence(const float* proj, const float* w_rec, int64_t steps, float* y, int64_t ldy,
                 int64_t hidden_rt) {
+#ifdef JEXO_PORTABLE_SIMD
+  if constexpr (H > 0 && H % kLanes == 0) {
+    for (int d = 0; d < 2; ++d) RecurrenceDirP<H>(proj, w_rec + d * H * 4 * H, steps, d, y, ldy);
+    return;
+  }
+#endif
   const int64_t hidden = H > 0 ? H : hidden_rt;
   const int64_t g4 = 4 * hidden;
   std::vector<float> state(2 * (2 * hidden + g4), 0.0f);
