@@ -3,6 +3,10 @@ reuses the finished stages, and a directory the user already has is never writte
 
 import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -71,3 +75,22 @@ def test_an_interrupted_stage_is_run_again(tmp_path):
     assert ran and summary == {"x": 1} and not (path / "half.txt").exists()
     assert run_stage(tmp_path, "s", {"a": 1}, lambda d: {"x": 2}, log=lambda _: None)[2] is False
     assert run_stage(tmp_path, "s", {"a": 2}, lambda d: {"x": 3}, log=lambda _: None)[1] == {"x": 3}
+
+
+def _printed_by(code: str) -> str:
+    """stdout + stderr of ``python -c code`` with this checkout's jexo first on the path."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert done.returncode == 0, done.stderr
+    return done.stdout + done.stderr
+
+
+def test_the_simulation_imports_without_the_warp_probe_message():
+    """mujoco.mjx prints "Failed to import warp" on import where its GPU backend is absent;
+    jexo (which simulates with MJX's JAX backend) keeps it quiet."""
+    if "Failed to import warp" not in _printed_by("import mujoco.mjx"):
+        pytest.skip("warp is installed here: mujoco.mjx prints no probe message to hide")
+    printed = _printed_by("import jexo.sim.rollout, jexo.sim.x2_model, jexo.demo.run")
+    assert "Failed to import" not in printed, printed

@@ -46,6 +46,53 @@ def small_dataset(subjects=("S01", "S02"), trials_per_subject=2, seconds=4.0, se
                    subjects=tuple(subjects), trials=tuple(trials))
 
 
+def banded_dataset():
+    """small_dataset's walking at known walking speeds [m/s]: S01 at 0.14 and 0.19, S02 at
+    0.40 slowing to 0.15 after 2 s, and at 0.10. Labels v_l = v_r = speed / (2 x 1.07)."""
+    data = small_dataset()
+    speed = np.select([data.trial == 0, data.trial == 1, (data.trial == 2) & (data.time < 2.0),
+                       data.trial == 2], [0.14, 0.19, 0.40, 0.15], 0.10)
+    for side in "lr":
+        data.features[:, FEATURES.index(f"step_velocity_{side}")] = speed / (2 * 1.07)
+    return data, speed
+
+
+def test_speed_bands_keep_the_windows_walked_at_that_speed():
+    from jexo.evaluate.walking import level_walking, walking_speed_m_s
+
+    data, speed = banded_dataset()
+    np.testing.assert_allclose(walking_speed_m_s(data.features), speed, rtol=1e-6)
+    walking = level_walking(data, max_windows_per_subject=None, min_run_windows=1,
+                            speed_band=(0.125, 0.205))
+    inside = (speed >= 0.125) & (speed < 0.205)
+    assert len(walking) == inside.sum()
+    np.testing.assert_array_equal(np.sort(walking.time), np.sort(data.time[inside]))
+    assert walking.run.max() + 1 == 3  # 0.14, 0.19, and the slowed half of the 0.40 walk
+    assert walking.time[walking.run == 2].min() >= 2.0
+    with pytest.raises(ValueError, match="0.9-1 m/s"):
+        level_walking(data, speed_band=(0.9, 1.0))
+
+
+def test_command_response_by_speed_is_the_response_on_each_band_alone(random_controller):
+    from jexo.evaluate import command_response, command_response_by_speed
+    from jexo.evaluate.tables import format_command_response_rows
+
+    data, speed = banded_dataset()
+    options = dict(sweeps=("step_length",), n_samples=4, max_windows_per_subject=None)
+    by_speed = command_response_by_speed(random_controller, data,
+                                         bands={"paper": (0.125, 0.205), "fast": (0.9, 1.0)},
+                                         **options)
+    assert "skipped" in by_speed["fast"] and "step_length" not in by_speed["fast"]
+    inside = np.flatnonzero((speed >= 0.125) & (speed < 0.205))
+    alone = command_response(random_controller, data.select(inside), **options)
+    band = by_speed["paper"]
+    assert band["settings"]["windows"] == len(inside)
+    assert band["settings"]["speed_band_m_s"] == [0.125, 0.205]
+    np.testing.assert_equal(band["step_length"], alone["step_length"])
+    table = format_command_response_rows([("all", alone), *by_speed.items()])
+    assert "paper" in table and "not measured" in table
+
+
 @pytest.fixture(scope="module")
 def random_controller():
     config = preset("tiny")

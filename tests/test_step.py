@@ -4,7 +4,7 @@ The numpy reference (tests/propagate_fixtures.py) is written from the parameter 
 independently of the jax heads.
 """
 
-from functools import cache
+from functools import cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +16,14 @@ from jexo.models import ArtefactMeta, CPMConfig, FEMConfig, save_artefact
 from jexo.names import FEATURES
 from jexo.propagate.command import PHASE_COS, PHASE_SIN, Command, neutral_command
 from jexo.propagate.controller import Controller, load
-from jexo.propagate.step import DEFAULT_LOOKAHEAD_S, look_ahead
+from jexo.propagate.montecarlo import propagate_monte_carlo
+from jexo.propagate.step import (
+    DEFAULT_LOOKAHEAD_S,
+    StepConfig,
+    cpm_ensemble_physical,
+    look_ahead,
+)
+from jexo.propagate.unscented import propagate_unscented
 
 PARAMS = random_params(0)
 WINDOW = random_window(0)
@@ -128,24 +135,32 @@ def test_sigma_point_step_matches_numpy_cubature():
 
 @pytest.mark.parametrize("spread, beats_n", [(0.05, 256), (0.15, 32)])
 def test_sigma_point_accuracy_vs_monte_carlo(spread, beats_n):
-    """Cubature (25 CPM points) vs MC with N samples, both against a 4 x 10^4-sample numpy
-    MC, at feature stds of ``spread`` x the features' half range (0.15: about a trained FEM's
-    error, the paper's ~3 cm over a ~+-20 cm range). RMS errors over outputs in units of the
-    reference std; MC's averaged over up to 200 draws."""
+    """jexo's sigma points (25 CPM points) beat jexo's Monte-Carlo with N samples, both
+    against an independent float64 numpy Monte-Carlo of 4 x 10^4 samples, at feature stds
+    of ``spread`` x the features' half range (0.15: about a trained FEM's error, the
+    paper's ~3 cm over a ~+-20 cm range). RMS errors over the 8 outputs in units of the
+    reference std; jexo's Monte-Carlo over 200 independent keys."""
     mu, _ = np_gaussian(PARAMS, WINDOW)
     sigma = spread * np.asarray(PARAMS.feature_scale.half_range)
     y = np_cpm_outputs(PARAMS, np.random.default_rng(7).normal(mu, sigma, (N_REF, 12)))
     want_mean, want_std = y.mean(axis=(0, 2)), y.std(axis=(0, 2))
-    mean, std = np_cubature(PARAMS, mu, sigma)
-    n_draws = min(200, N_REF // beats_n)
-    draws = y[:, :, : n_draws * beats_n].reshape(*y.shape[:2], n_draws, beats_n)
-    mc_mean, mc_std = draws.mean(axis=(0, 3)).T, draws.std(axis=(0, 3)).T  # (draws, 8)
+    ensemble = partial(cpm_ensemble_physical, PARAMS, config=StepConfig(impl="reference"))
+    mu32, sigma32 = jnp.asarray(mu, jnp.float32), jnp.asarray(sigma, jnp.float32)
+    mean, std = (np.asarray(a, np.float64) for a in propagate_unscented(ensemble, mu32, sigma32))
+    keys = jax.random.split(jax.random.key(11), 200)
+    mc_mean, mc_std = (np.asarray(a, np.float64) for a in jax.jit(jax.vmap(
+        lambda k: propagate_monte_carlo(ensemble, mu32, sigma32, k, beats_n)))(keys))
 
     def rms(error):
         return np.sqrt(np.mean(error**2))
 
-    assert rms((mean - want_mean) / want_std) < rms((mc_mean - want_mean) / want_std)
-    assert rms(std / want_std - 1) < rms(mc_std / want_std - 1)
+    sigma_error = rms((mean - want_mean) / want_std), rms(std / want_std - 1)
+    mc_error = rms((mc_mean - want_mean) / want_std), rms(mc_std / want_std - 1)
+    assert sigma_error[0] < mc_error[0] and sigma_error[1] < mc_error[1], (sigma_error, mc_error)
+    # jexo's Monte-Carlo itself is unbiased against the reference: its mean over the 200
+    # keys lies within 5 standard errors (a broken sampler, e.g. sigma ignored, fails).
+    se = mc_mean.std(0) / np.sqrt(len(keys))
+    assert np.all(np.abs(mc_mean.mean(0) - want_mean) < 5 * se + 1e-4 * want_std)
 
 
 def test_override_and_phase_advance_through_step():

@@ -27,7 +27,7 @@ class DemoConfig:
     subjects: int = 9  # paper: 9 participants (7 training + 2 validation)
     external_subjects: int = 2  # paper: 2 new users for the online test
     minutes: float = 4.0  # walking per subject, shared by the two controller conditions
-    train_preset: str = "default"  # jexo.train.config: the conv FEM design (issue 17)
+    train_preset: str = "default"  # jexo.train.config: the conv FEM design
     eval_windows: int = 3000
     eval_samples: int = 64
     sim_segment_s: float = 6.0  # simulated seconds per protocol segment
@@ -115,7 +115,7 @@ def _evaluate(stage_dir: Path, run_dir: Path, cohort: Path, train: dict,
     validation = validation.select(validation.subject_rows(train["validation_subjects"]))
     for name, data in (("validation", validation),
                        ("external", load_dataset(cohort / "external"))):
-        # The command response on the subjects never seen in training (issue 15).
+        # The command response on the subjects never seen in training.
         sweep = name == "external"
         result = evaluate(run_dir, data, n_samples=config.eval_samples,
                           max_windows=config.eval_windows, seed=config.seed,

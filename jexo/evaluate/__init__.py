@@ -29,7 +29,9 @@ from jexo.evaluate.subjects import Subject as Subject
 from jexo.evaluate.subjects import segment_lengths_from_logs as segment_lengths_from_logs
 from jexo.evaluate.subjects import subjects_from_logs as subjects_from_logs
 from jexo.evaluate.sweep import command_response as command_response
+from jexo.evaluate.sweep import command_response_by_speed as command_response_by_speed
 from jexo.evaluate.sweep import measure as measure
+from jexo.evaluate.tables import format_command_response_rows as format_command_response_rows
 from jexo.evaluate.tables import format_command_response_table as format_command_response_table
 from jexo.evaluate.tables import format_per_subject_table as format_per_subject_table
 from jexo.evaluate.tables import format_table as format_table
@@ -43,9 +45,11 @@ __all__ = [
     "Subject",
     "Walking",
     "command_response",
+    "command_response_by_speed",
     "controller_reference",
     "evaluate",
     "evaluation_step_config",
+    "format_command_response_rows",
     "format_command_response_table",
     "format_per_subject_table",
     "format_table",

@@ -36,6 +36,9 @@ Keys of the dict :func:`evaluate` returns (dotted = nested; units in brackets):
   it): how the reference answers each therapist override on the subjects' level walking
   (:mod:`jexo.evaluate.sweep`; every key in docs/evaluation.md), or
   ``command_response.skipped`` saying why it could not be measured.
+- ``command_response_by_speed.<band>`` (only with ``command_by_speed=True``; ``jexo
+  evaluate`` asks for it): the same on each walking-speed band alone
+  (:data:`jexo.evaluate.sweep.SPEED_BANDS_M_S`), or ``.skipped`` for a band without walking.
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
              segment_lengths: dict | None = None, command_samples: int = 32,
              command_windows: int | None = 1200, command_source: str = "controller",
              per_subject: bool = False, subjects: dict[str, Subject] | None = None,
-             progress=None) -> dict[str, Any]:
+             command_by_speed: bool = False, progress=None) -> dict[str, Any]:
     """Metrics of a controller on ``dataset`` (meant: subjects never seen in training).
 
     Args:
@@ -86,6 +89,8 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
         per_subject: also the metrics of each subject (:mod:`jexo.evaluate.per_subject`).
         subjects: subject id -> sidecar facts for the per-subject table
             (``jexo.evaluate.subjects_from_logs``).
+        command_by_speed: also the command response on each walking-speed band alone
+            (:func:`jexo.evaluate.sweep.command_response_by_speed`).
         progress: called with a line per commanded value.
 
     Raises:
@@ -117,14 +122,18 @@ def evaluate(model, dataset: Dataset, *, n_samples: int = 64, max_windows: int |
         result["plots"] = [str(plotting.plot_features_over_time(pred, data, Path(plots))),
                            str(plotting.plot_joints_over_cycle(pred, data, Path(plots)))]
     if command_response:
+        options = {"n_samples": command_samples, "seed": seed,
+                   "max_windows_per_subject": command_windows, "source": command_source,
+                   "progress": progress}
         try:
             response = sweep.command_response((params, meta), dataset, segment_lengths,
-                                              n_samples=command_samples, seed=seed,
-                                              max_windows_per_subject=command_windows,
-                                              source=command_source, progress=progress)
+                                              **options)
         except ValueError as error:  # e.g. no slow level walking among these subjects
             response = {"skipped": str(error)}
         result["command_response"] = response
+        if command_by_speed:
+            result["command_response_by_speed"] = sweep.command_response_by_speed(
+                (params, meta), dataset, segment_lengths, **options)
         if plots is not None and "skipped" not in response:
             result["plots"].append(str(plotting.plot_command_response(
                 response, Path(plots) / plotting.COMMAND_RESPONSE_FILE)))

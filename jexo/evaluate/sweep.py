@@ -74,6 +74,14 @@ RISES_WITH = {"step_length": ("hip_rom_deg", "implied_step_length_m"),
               "step_height": ("implied_step_height_m",),
               PHASE_ADVANCE: ("hip_lead_pct",)}
 MONOTONE_TOLERANCE = 0.02  # a dip smaller than this share of the quantity's span is noise
+# Walking-speed bands [m/s] of the per-speed command response (jexo.evaluate.walking.
+# walking_speed_m_s): the paper's treadmill speeds 0.14 and 0.19 m/s share one band, whose
+# edges lie halfway to the neighbouring protocol speeds (a 0.14 m/s belt is walked at
+# 0.13-0.14 by the labels, 0.19 at 0.18-0.20).
+SPEED_BANDS_M_S = {"below 0.125": (0.0, 0.125),
+                   "0.125-0.205 (paper 0.14, 0.19)": (0.125, 0.205),
+                   "0.205-0.3": (0.205, 0.3),
+                   "0.3-0.75": (0.3, 0.75)}
 RESPONSE_KEYS = QUANTITIES  # per-value lists in every sweep
 
 
@@ -194,7 +202,7 @@ def logged_gait(walking: Walking) -> dict:
 def command_response(model, dataset: Dataset, segment_lengths: dict | None = None, *,
                      n_samples: int = 32, seed: int = 0, max_speed_m_s: float = 0.7,
                      max_windows_per_subject: int | None = 1200, sweeps=SWEEPS,
-                     source: str = "controller",
+                     source: str = "controller", speed_band: tuple[float, float] | None = None,
                      progress: Callable[[str], None] | None = None) -> dict:
     """Sweep every override of a trained controller on ``dataset``'s level walking.
 
@@ -208,14 +216,42 @@ def command_response(model, dataset: Dataset, segment_lengths: dict | None = Non
         max_windows_per_subject: cap on the windows stepped per subject and command.
         source: ``"controller"`` (the whole step, as the exoskeleton gets it) or ``"cpm"``
             (the CPMs alone on the subject's own features: the CPM's share of the response).
+        speed_band: only the windows walked at a speed in [low, high) m/s
+            (:func:`jexo.evaluate.walking.walking_speed_m_s`).
     """
     params, meta = params_and_meta(model)
     walking = level_walking(dataset, segment_lengths, max_speed_m_s=max_speed_m_s,
-                            max_windows_per_subject=max_windows_per_subject)
+                            max_windows_per_subject=max_windows_per_subject,
+                            speed_band=speed_band)
     reference_fn = controller_reference(params, meta, walking, n_samples=n_samples, seed=seed,
                                         source=source)
     result = measure(reference_fn, walking, sweeps, progress=progress)
     result["settings"].update({"n_samples": n_samples, "seed": seed, "source": source,
                                "max_speed_m_s": max_speed_m_s})
+    if speed_band is not None:
+        result["settings"]["speed_band_m_s"] = list(speed_band)
     return result
+
+
+def command_response_by_speed(model, dataset: Dataset, segment_lengths: dict | None = None, *,
+                              bands: dict[str, tuple[float, float]] | None = None,
+                              progress: Callable[[str], None] | None = None,
+                              **options) -> dict:
+    """:func:`command_response` on each walking-speed band alone (default
+    :data:`SPEED_BANDS_M_S`): ``{band: result}``, a band without (enough) level walking as
+    ``{"skipped": why}``. ``options`` are :func:`command_response`'s; the window cap holds
+    per band."""
+    params_meta = params_and_meta(model)
+    out = {}
+    for name, band in (SPEED_BANDS_M_S if bands is None else bands).items():
+        def line(text, name=name):
+            if progress is not None:
+                progress(f"{name} m/s: {text}")
+
+        try:
+            out[name] = command_response(params_meta, dataset, segment_lengths,
+                                         speed_band=band, progress=line, **options)
+        except ValueError as error:  # no (or too little) walking in this band
+            out[name] = {"skipped": str(error), "settings": {"speed_band_m_s": list(band)}}
+    return out
 

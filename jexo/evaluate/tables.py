@@ -63,6 +63,46 @@ def format_command_response_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+# The columns of a command-response summary row: (header, unit, sweep, key, scale, format).
+SUMMARY_COLUMNS = (
+    ("SL hipROM", "[deg]", "step_length", "hip_rom_change_deg", 1.0, "+.1f"),
+    ("SL slope", "", "step_length", "tracking_slope", 1.0, ".2f"),
+    ("SL maxerr", "[cm]", "step_length", "tracking_max_error", 100.0, ".1f"),
+    ("CL kneeROM", "[deg]", "step_clearance", "knee_rom_change_deg", 1.0, "+.1f"),
+    ("CL lift", "[cm]", "step_clearance", "implied_foot_lift_change_m", 100.0, "+.1f"),
+    ("SV hipRMS", "[rad/s]", "step_velocity", "hip_rms_velocity_change_rad_s", 1.0, "+.2f"),
+    ("SV kneeRMS", "[rad/s]", "step_velocity", "knee_rms_velocity_change_rad_s", 1.0, "+.2f"),
+)
+
+
+def format_command_response_rows(rows: list[tuple[str, dict]]) -> str:
+    """One line per (label, command-response result): windows, subjects, each sweep's change
+    (SL step length 0.18->0.34 m, CL clearance 0.06->0.16 m, SV step velocity 0.12->0.32
+    m/s), the step-length tracking and the goals met. Rows per speed band, or the same band
+    of two controllers one under the other (side by side)."""
+    width = max([30, *(len(label) + 2 for label, _ in rows)])
+    head = f"{'':<{width}}{'windows':>8}{'subj':>5}"
+    unit = f"{'':<{width}}{'':>8}{'':>5}"
+    for header, u, *_ in SUMMARY_COLUMNS:
+        head += f"{header:>11}"
+        unit += f"{u:>11}"
+    lines = [head + f"{'goals':>7}", unit + f"{'met':>7}"]
+    for label, response in rows:
+        if "skipped" in response:
+            lines.append(f"{label:<{width}}  not measured: {response['skipped']}")
+            continue
+        settings = response.get("settings", {})
+        line = f"{label:<{width}}{settings.get('windows', 0):>8d}" \
+               f"{len(settings.get('subjects', [])):>5d}"
+        for _, _, kind, key, scale, fmt in SUMMARY_COLUMNS:
+            value = response.get(kind, {}).get(key, float("nan"))
+            line += f"{format(scale * value, fmt):>11}"
+        goals = response.get("goals", {})
+        met = f"{sum(g['met'] for g in goals.values())}/{len(goals)}"
+        lines.append(line + f"{met:>7}")
+    return "\n".join(lines)
+
+
 def format_per_subject_table(per_subject: dict[str, Any]) -> str:
     """One row per subject: who (height, step ratio) and the FEM's error, bias, coverage.
 

@@ -7,11 +7,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from jexo.data.dataset import Dataset
+from jexo.data.synthetic.norms import STRIDE_OVER_STEPS
 from jexo.evaluate.metrics import phase_percent
 from jexo.names import CHANNELS, FEATURES, SIDES, TRIAL_CONDITIONS, WINDOW_STEP
 from jexo.x2_constants import SHANK_LENGTH_M, THIGH_LENGTH_M
 
 TRUNK = CHANNELS.index("trunk")
+STEP_VELOCITIES = [FEATURES.index(f"step_velocity_{s}") for s in SIDES]
+
+
+def walking_speed_m_s(features: np.ndarray) -> np.ndarray:
+    """Walking (treadmill belt) speed [m/s] of each window from its labels (..., 12).
+
+    The body travels one stride per stride time; a stride is the two landing steps plus
+    the foot's roll-over, STRIDE_OVER_STEPS (1.07) times their sum, so the speed is
+    1.07 (v_l + v_r). On the generated treadmill trials it gives 0.13-0.14 m/s at a belt
+    of 0.14 m/s and 0.18-0.20 at 0.19 (``v_l + v_r`` alone: 0.89-0.96 of the belt).
+    """
+    return STRIDE_OVER_STEPS * features[..., STEP_VELOCITIES].sum(axis=-1)
 
 
 @dataclass(frozen=True)
@@ -37,22 +50,28 @@ class Walking:
 
 def level_walking(dataset: Dataset, segment_lengths: dict | None = None, *,
                   max_speed_m_s: float = 0.7, max_windows_per_subject: int | None = 1200,
-                  min_run_windows: int = 160) -> Walking:
+                  min_run_windows: int = 160,
+                  speed_band: tuple[float, float] | None = None) -> Walking:
     """The level-walking windows at most ``max_speed_m_s`` fast, as contiguous runs.
 
-    The walking speed of a window is ``v_l + v_r`` (each leg's step velocity is its step
-    length over the stride time; the body travels both steps per stride), from its labels.
-    Per subject, every run contributes its first windows (at least ``min_run_windows``,
-    an equal share of ``max_windows_per_subject`` otherwise), so slow and faster walking
-    both enter.
+    The speed ``max_speed_m_s`` bounds is ``v_l + v_r`` (each leg's step velocity is its
+    step length over the stride time), from the window's labels. ``speed_band`` (low, high)
+    keeps only the windows whose walking speed (:func:`walking_speed_m_s`) lies in
+    [low, high); a run then ends where the speed leaves the band. Per subject, every run
+    contributes its first windows (at least ``min_run_windows``, an equal share of
+    ``max_windows_per_subject`` otherwise), so slow and faster walking both enter.
     """
-    v = [FEATURES.index(f"step_velocity_{s}") for s in SIDES]
-    speed = dataset.features[:, v].sum(axis=1)
+    speed = dataset.features[:, STEP_VELOCITIES].sum(axis=1)
     chosen = (dataset.condition == TRIAL_CONDITIONS.index("level")) & (speed <= max_speed_m_s)
+    where = f"<= {max_speed_m_s} m/s"
+    if speed_band is not None:
+        walked = walking_speed_m_s(dataset.features)
+        chosen &= (walked >= speed_band[0]) & (walked < speed_band[1])
+        where = f"{speed_band[0]:g}-{speed_band[1]:g} m/s (walking speed)"
     rows = np.flatnonzero(chosen)
     if len(rows) == 0:
-        raise ValueError(f"no level walking at <= {max_speed_m_s} m/s in the data: the "
-                         f"command response needs some")
+        raise ValueError(f"no level walking at {where} in the data: the command response "
+                         f"needs some")
     rows = rows[np.lexsort((dataset.time[rows], dataset.trial[rows]))]
     gap = np.diff(dataset.time[rows]) > 1.5 * WINDOW_STEP / 100.0
     new_run = np.r_[True, gap | (np.diff(dataset.trial[rows]) != 0)]

@@ -14,7 +14,16 @@ protocol, stairs).
 
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
+
+# mujoco.mjx probes for its optional GPU backend (warp) when first imported and prints
+# "Failed to import warp" where warp is absent, as on every CPU machine. jexo simulates with
+# MJX's JAX backend, so the absence is no error: import mjx once here, before any module of
+# the package does, with the probe's output swallowed.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx as _mjx  # noqa: F401
 
 
 def model_path() -> Path:
