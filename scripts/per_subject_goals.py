@@ -13,7 +13,10 @@ For every subject of a held-out cohort (a seed the controller never saw):
 Per subject and scope: MAE of step length, velocity, clearance and height [cm, cm/s] (mean
 of both legs), step-length bias, FEM 2-sigma coverage (mean over the 12 features), height
 and step-length ratio (:func:`jexo.evaluate.per_subject.per_subject`), the calibration's
-seconds. The JSON names the CPU model, its vector ISA and the load.
+seconds (reading the logs included). Predictions run the shared layers once per window
+and each variant's output layers on them (``served_vs_shortcut_max_abs_m``: the largest
+difference from the controller's own step on 64 windows). The JSON names the CPU model,
+its vector ISA and the load.
 
     python scripts/per_subject_goals.py --model RUN --data HELDOUT --json OUT.json
 """
@@ -35,8 +38,15 @@ from jexo.evaluate.per_subject import both_legs, per_subject
 from jexo.evaluate.predict import predict_feature_gaussian
 from jexo.evaluate.subjects import subjects_from_logs
 from jexo.models.artefact import load_artefact
+from jexo.names import CONTROLLER_CONDITIONS
 from jexo.propagate.step import StepConfig
-from jexo.train.calibrate import CalibrationConfig, calibrate_controller, calibration_data
+from jexo.train.calibrate import (
+    CalibrationConfig,
+    calibrate_controller,
+    calibration_data,
+    feature_gaussian_from_hidden,
+    hidden_activations,
+)
 
 KINDS = ("step_length", "step_velocity", "step_clearance", "step_height")
 METHODS = ("none", "bias", "affine", "ridge")
@@ -114,18 +124,22 @@ def main() -> int:
         logs = sorted(p for p in data_dir.rglob("*.csv") if side[p.stem]["subject_id"] == name)
         transparent = [p for p in logs if side[p.stem]["controller_condition"] == "transparent"]
         transparent.sort(key=lambda p: (bool(side[p.stem].get("instructed")), str(p)))
-        assist = [p for p in logs if side[p.stem]["controller_condition"] == "assist"]
-        everything = subsample(load_dataset(logs, pipeline), args.max_windows, index)
-        test = subsample(load_dataset(assist, pipeline), args.max_windows, 100 + index)
+        data = load_dataset(logs, pipeline)
+        assist_rows = data.controller == CONTROLLER_CONDITIONS.index("assist")
+        everything = subsample(data, args.max_windows, index)
+        test = subsample(data.select(assist_rows), args.max_windows, 100 + index)
         instructed = np.array([bool(side[test.trials[t]].get("instructed"))
                                for t in test.trial])
         self_selected = test.select(~instructed)
+        # Every variant shares the layers below the output: their activations once.
+        hidden_all = hidden_activations(params, everything.windows, meta.fem)
+        hidden_test = hidden_activations(params, test.windows, meta.fem)
         subject = {"height_m": facts[name].height_m}
-        pred_all = predict_feature_gaussian(params, everything.windows, step_cfg)
+        pred_all = feature_gaussian_from_hidden(params, hidden_all, meta.fem)
         (_, info), = per_subject(pred_all, everything, facts).items()
         subject["step_length_ratio"] = round(info["step_length_ratio"], 3)
         subject["uncalibrated"] = {"all_walking": row(pred_all, everything, facts)}
-        pred = predict_feature_gaussian(params, test.windows, step_cfg)
+        pred = feature_gaussian_from_hidden(params, hidden_test, meta.fem)
         subject["uncalibrated"]["assist_all"] = row(pred, test, facts)
         subject["uncalibrated"]["assist_self_selected"] = row(
             {k: v[~instructed] for k, v in pred.items()}, self_selected, facts)
@@ -134,12 +148,13 @@ def main() -> int:
         load_seconds = time.perf_counter() - started
         subject["calibration_windows"] = record["windows"]
         subject["calibration_logs"] = [Path(p).stem for p in record["logs"]]
+        subject["calibration_end_s"] = record["end_s"]
         for method in methods:
             started = time.perf_counter()
             new, _, rep = calibrate_controller(params, meta, calib,
                                                CalibrationConfig(method=method), record)
             fit_seconds = time.perf_counter() - started
-            pred = predict_feature_gaussian(new, test.windows, step_cfg)
+            pred = feature_gaussian_from_hidden(new, hidden_test, meta.fem)
             subject[method] = {
                 "assist_all": row(pred, test, facts),
                 "assist_self_selected": row({k: v[~instructed] for k, v in pred.items()},
@@ -147,6 +162,10 @@ def main() -> int:
                 "seconds": round(load_seconds + fit_seconds, 2),
                 "penalty": rep.get("penalty"),
             }
+            if method == methods[-1]:  # the shortcut is the controller's own step
+                served = predict_feature_gaussian(new, test.windows[:64], step_cfg)
+                subject["served_vs_shortcut_max_abs_m"] = float(max(
+                    np.max(np.abs(served[k] - pred[k][:64])) for k in ("mu_f", "sigma_f")))
         results["subjects"][name] = subject
         results["machine"] = machine()
         Path(args.json).write_text(json.dumps(results, indent=1) + "\n")

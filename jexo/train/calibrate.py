@@ -36,6 +36,7 @@ windows (the same blocks), so the coverage is that of strides the adaptation did
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -177,29 +178,55 @@ def labelled_until(processed: ProcessedTrial, end_s: float) -> float:
 
 # --- Output-layer refits ---------------------------------------------------------------------
 
-def _hidden_and_layer(params: ControllerParams, windows: np.ndarray, fem_cfg):
-    """Dense activations and the output layer per (member, feature) net.
+@functools.lru_cache(maxsize=8)
+def _hidden_fn(fem_cfg):
+    """Jitted dense activations of every member on a chunk of normalised windows."""
+    if fem_cfg.arch == "conv":  # (M, chunk, D)
+        return jax.jit(jax.vmap(jax.vmap(lambda p, x: conv_fem_hidden(p, x, fem_cfg),
+                                         in_axes=(None, 0)), in_axes=(0, None)))
+    return jax.jit(jax.vmap(jax.vmap(jax.vmap(lambda p, x: fem_hidden(p, x, fem_cfg),
+                                              in_axes=(None, 0)), in_axes=(0, None)),
+                            in_axes=(0, None)))  # (M, F, chunk, D)
 
-    Returns ``hidden (M, F, n, D)`` (shared over F for the conv design), ``w (M, F, D)`` and
-    ``b (M, F)``.
-    """
+
+def hidden_activations(params: ControllerParams, windows: np.ndarray, fem_cfg) -> np.ndarray:
+    """The dense activations every output layer reads, ``(M, F, n, D)`` (``F`` = 1 for the
+    conv design, whose one output layer reads them for all 12 features), for physical
+    windows: what a calibration refits on, and what calibrated variants share."""
     normalised = params.channel_norm.normalize(jnp.asarray(windows))
-    fem = params.fem
+    fn = _hidden_fn(fem_cfg)
+    axis = 1 if fem_cfg.arch == "conv" else 2
+    hidden = np.concatenate([np.asarray(fn(params.fem, normalised[i:i + CHUNK]))
+                             for i in range(0, len(windows), CHUNK)], axis=axis)
+    return hidden[:, None] if fem_cfg.arch == "conv" else hidden
+
+
+def output_layer(params: ControllerParams, fem_cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Every (member, feature) output: weights ``w (M, F, D)`` and bias ``b (M, F)``."""
+    out = params.fem["out"]
     if fem_cfg.arch == "conv":
-        fn = jax.jit(jax.vmap(jax.vmap(lambda p, x: conv_fem_hidden(p, x, fem_cfg),
-                                       in_axes=(None, 0)), in_axes=(0, None)))
-        hidden = np.concatenate([np.asarray(fn(fem, normalised[i:i + CHUNK]))
-                                 for i in range(0, len(windows), CHUNK)], axis=1)
-        w = np.swapaxes(np.asarray(fem["out"]["w"], np.float64), 1, 2)  # (M, F, D)
-        b = np.asarray(fem["out"]["b"], np.float64)
-        return hidden[:, None], w, b
-    fn = jax.jit(jax.vmap(jax.vmap(jax.vmap(lambda p, x: fem_hidden(p, x, fem_cfg),
-                                            in_axes=(None, 0)), in_axes=(0, None)),
-                          in_axes=(0, None)))
-    hidden = np.concatenate([np.asarray(fn(fem, normalised[i:i + CHUNK]))
-                             for i in range(0, len(windows), CHUNK)], axis=2)
-    return hidden, np.asarray(fem["out"]["w"], np.float64)[..., 0], \
-        np.asarray(fem["out"]["b"], np.float64)[..., 0]
+        return np.swapaxes(np.asarray(out["w"], np.float64), 1, 2), \
+            np.asarray(out["b"], np.float64)
+    return np.asarray(out["w"], np.float64)[..., 0], np.asarray(out["b"], np.float64)[..., 0]
+
+
+def feature_gaussian_from_hidden(params: ControllerParams, hidden: np.ndarray, fem_cfg
+                                 ) -> dict[str, np.ndarray]:
+    """``mu_f, sigma_f (n, 12)`` as the step computes them, from :func:`hidden_activations`
+    (of any controller sharing these layers below the output: a cohort controller and its
+    calibrations). Cheap: only the output layers run."""
+    w, b = output_layer(params, fem_cfg)
+    normalised = np.tanh((hidden @ w[..., None])[..., 0] + b[..., None])  # (M, F, n)
+    members = _physical(params, normalised)  # (M, n, 12)
+    return {"mu_f": members.mean(axis=0),  # fit_normal's ddof=0, as the step
+            "sigma_f": members.std(axis=0) * np.asarray(params.feature_sigma_scale)}
+
+
+def _physical(params: ControllerParams, normalised: np.ndarray) -> np.ndarray:
+    """Normalised member predictions (M, F, n) -> physical features (M, n, 12)."""
+    return np.moveaxis(normalised, 1, 2) * np.asarray(params.feature_scale.half_range,
+                                                      np.float64) \
+        + np.asarray(params.feature_scale.center, np.float64)
 
 
 def _design(method: str, hidden: np.ndarray, w: np.ndarray, b: np.ndarray):
@@ -291,9 +318,9 @@ def calibrate_controller(params: ControllerParams, meta: ArtefactMeta, dataset: 
                         "folds: calibrate on more minutes")
     y = np.clip(np.asarray(params.feature_scale.normalize(true), np.float64),
                 -TARGET_CLIP, TARGET_CLIP).T  # (12, n)
-    half_range = np.asarray(params.feature_scale.half_range, np.float64)
     conv = meta.fem.arch == "conv"
-    hidden, w, b = _hidden_and_layer(params, windows, meta.fem)
+    hidden = hidden_activations(params, windows, meta.fem)
+    w, b = output_layer(params, meta.fem)
     method = config.method
     z, offset, theta0, penalised = _design("bias" if method == "none" else method, hidden, w, b)
     folds = _blocks(len(rows), config.folds)
@@ -327,9 +354,7 @@ def calibrate_controller(params: ControllerParams, meta: ArtefactMeta, dataset: 
     params = _write_layer(params, method, theta, w, b, conv)
 
     # Sigma scale on the out-of-fold strides (physical units; the std the step computes).
-    center = np.asarray(params.feature_scale.center, np.float64)
-    physical = lambda p: np.moveaxis(p, 1, 2) * half_range + center  # noqa: E731 (M, n, 12)
-    members = physical(oof_best)  # (M, n, 12)
+    members = _physical(params, oof_best)  # (M, n, 12)
     mu, sigma = members.mean(axis=0), members.std(axis=0)
     sigma_scale = fit_sigma_scale(mu, sigma, true)
     params = params._replace(feature_sigma_scale=jnp.asarray(sigma_scale, jnp.float32))
@@ -337,7 +362,7 @@ def calibrate_controller(params: ControllerParams, meta: ArtefactMeta, dataset: 
     record = dict(record or {})
     record.update({"method": method, "windows_used": int(len(rows))})
     meta = dataclasses.replace(meta, calibration=record)
-    cohort_mae = np.mean(np.abs(physical(cohort_pred).mean(axis=0) - true), axis=0)
+    cohort_mae = np.mean(np.abs(_physical(params, cohort_pred).mean(axis=0) - true), axis=0)
     report = {
         "method": method,
         "windows": int(len(rows)),
