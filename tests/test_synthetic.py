@@ -41,10 +41,33 @@ def cohort():
 
 
 @pytest.mark.skipif(not REFERENCE.is_file(), reason="real reference recording not available")
-def test_level_walking_matches_real_gait(cohort):
-    report = realism.level_report(REFERENCE, cohort, seed=3)
+@pytest.mark.parametrize("draw", [lambda: sample_subjects(5, 11),
+                                  lambda: sample_cohort(9, 1)],  # the README's cohort
+                         ids=["five_subjects_seed_11", "default_cohort_9_seed_1"])
+def test_level_walking_matches_real_gait(draw):
+    """The cohort mean at the recording's 1.35 m/s against the one real walker recorded.
+
+    One walker is not the average walker: the normative mean of real walkers at this speed
+    (Schwartz et al. 2008, "free": dimensionless speed 0.43 +- 0.03, the recording's 0.45 for a
+    1.75 m adult) correlates with the recording at only r_real (knee 0.92, hip 0.96). The
+    generated mean is held to that normative mean at r >= 0.95 (tests/test_gait_norms.py), so
+    it may lie up to that angle further from the recording: a correlation is the cosine of the
+    angle between two centred curves, and angles add at most, so r >= cos(arccos(r_real) +
+    arccos(0.95)) (knee 0.75, hip 0.81). A broken shape or a phase shift of a tenth of the
+    cycle falls below it; the ROM ratio catches a wrong amplitude.
+    """
+    from jexo.data.synthetic.normative import load_groups
+
+    report = realism.level_report(REFERENCE, draw(), seed=3)
+    real = report["curves"]["real"]
+    free = load_groups()["free"]
     for joint in ("hip", "knee"):
-        assert report[joint]["r"] >= 0.9, (joint, report[joint])
+        recorded = np.degrees(0.5 * (real[f"{joint}_l"] + real[f"{joint}_r"]))
+        ok = np.isfinite(recorded)
+        normative = np.interp(real["phase"][ok], free["phase"], free[f"{joint}_mean"])
+        r_real = np.corrcoef(recorded[ok], normative)[0, 1]
+        floor = np.cos(np.arccos(r_real) + np.arccos(0.95))
+        assert report[joint]["r"] >= floor, (joint, report[joint], r_real, floor)
         assert 0.8 <= report[joint]["rom_ratio"] <= 1.2, (joint, report[joint])
     assert abs(report["contralateral_strike_pct"] - 50.0) < 3.0
     assert realism.TOE_OFF_PCT[0] <= report["toe_off_pct"] <= realism.TOE_OFF_PCT[1]
