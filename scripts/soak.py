@@ -1,23 +1,31 @@
 """Soak test of ``jexo serve``: stream samples at 333 Hz from the Python client for minutes.
 
 Starts ``jexo serve`` in a child process as a clinic would run it (page token, session
-recording on, a therapist page streaming and changing a command every 30 s), streams a log
-in a loop at a fixed rate with absolute-time pacing (the stream's own clock stamps the
-samples), and reports, for the whole run: the controller's
-step latency of every sample (from the replies), the server's own path (from its /health
-whole-run histogram: receive -> reply handed to sendto, the controller excluded; the sendto
-call on its own), the client's round
-trips, deadline misses, lost replies, the statuses and the recording's counters, with the
-1-minute load average sampled every 10 s. Writes ``OUT/soak.json`` and two figures,
-``OUT/soak_latency.png`` (distributions) and ``OUT/soak_timeline.png`` (per second).
+recording on, a therapist page streaming and changing a command every ``--change-every``
+seconds), streams a log in a loop at a fixed rate with absolute-time pacing (the stream's
+own clock stamps the samples), and reports, for the whole run, separately: the client's
+round trips (sample sent -> its reply received), the controller's step latency (arrival ->
+result, from the replies), the server's own path (from its /health whole-run histogram:
+receive -> reply handed to sendto, the step excluded: it runs on its own thread) and the
+sendto call on its own; deadline misses, lost replies, late replies, the statuses, the
+recording's counters, JIT compilations and garbage collections after the warm-up, and the
+server's stalls with their wall-clock time and what the server was doing (the phase of
+the datagram, the step queue, the events of the second before: collections,
+compilations, therapist changes, recorder flushes). The 1-minute load average is sampled
+every 10 s. Writes ``OUT/soak.json`` and two figures, ``OUT/soak_latency.png``
+(distributions) and ``OUT/soak_timeline.png`` (per second, stalls marked).
 
-    # the paper-size model (random init of the paper preset: latency does not depend on
-    # the weights), built once with the project's API:
-    python scripts/soak.py --build-paper-model runs/paper_model
-    # the clinic soak (10 minutes, step every 7th sample = the paper's ~50 Hz):
-    python scripts/soak.py --model runs/paper_model --step-every 7 --seconds 600 \\
-        --out runs/soak_paper
-    python scripts/soak.py --small --seconds 60 --out runs/soak_small   # a tiny model
+The two goal runs, one command each (``--preset`` builds a random-init model of that
+training preset into OUT/model first: latency does not depend on the weights)::
+
+    # paper-size model, step every 7th sample (~50 Hz), recording on, the page changing
+    # commands: 30 minutes
+    python scripts/soak.py --preset paper --step-every 7 --seconds 1800 --out runs/soak_paper
+    # the default model in sigma-point mode, stepping on every sample: 30 minutes
+    python scripts/soak.py --preset default --mode sigma --step-every 1 --seconds 1800 \\
+        --out runs/soak_sigma
+
+    python scripts/soak.py --small --seconds 60 --keyed   # a tiny model, keyed protocol
 
 Deadline: ``--deadline-ms`` (default: the server's, step_every sensor periods = 21 ms at
 step 7). A server-side miss is a sample whose push (ingest + step) took longer than that
@@ -67,10 +75,11 @@ def wait_for_health(url: str, process: subprocess.Popen, timeout_s: float = 600.
     raise SystemExit(f"jexo serve did not answer {url} within {timeout_s} s")
 
 
-def build_paper_model(out: Path) -> Path:
-    """A paper-preset controller at random init (6 x 12 bi-LSTM h=32, 6 x 8 MLP 128-64-32-16),
-    saved with the project's artefact API; channel normaliser fitted on a generated walk so
-    the inputs the nets see are unit-scale, as a trained model's are."""
+def build_preset_model(out: Path, name: str = "paper") -> Path:
+    """A controller of training preset ``name`` at random init (paper: 6 x 12 bi-LSTM h=32,
+    6 x 8 MLP 128-64-32-16), saved with the project's artefact API; channel normaliser
+    fitted on a generated walk so the inputs the nets see are unit-scale, as a trained
+    model's are."""
     from functools import partial
 
     import jax
@@ -84,7 +93,7 @@ def build_paper_model(out: Path) -> Path:
     from jexo.models.artefact import save_artefact
     from jexo.train.config import preset
 
-    config = preset("paper")
+    config = preset(name)
     init = jax.jit(partial(init_controller_params, fem_cfg=config.fem, cpm_cfg=config.cpm,
                            members=config.members))
     params = init(jax.random.key(0))
@@ -92,10 +101,10 @@ def build_paper_model(out: Path) -> Path:
         channels = process_trial(read_trial(generated_log(Path(tmp), seconds=30.0))).channels
     params = params._replace(channel_norm=fit_channel_normalizer(channels))
     meta = ArtefactMeta(fem=config.fem, cpm=config.cpm, members=config.members, provenance={
-        "built_by": "scripts/soak.py --build-paper-model",
-        "weights": "random init of the paper preset (untrained): for latency soaks only"})
+        "built_by": f"scripts/soak.py --preset {name}",
+        "weights": f"random init of the {name} preset (untrained): for latency soaks only"})
     save_artefact(out, params, meta)
-    print(f"wrote the paper-size model (random init, untrained) to {out}")
+    print(f"wrote a {name}-preset model (random init, untrained) to {out}", flush=True)
     return out
 
 
@@ -175,7 +184,7 @@ def loadavg() -> float:
 
 
 def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float,
-           deadline_s: float) -> dict:
+           deadline_s: float, key: bytes | None = None) -> dict:
     """Send the log's samples at ``rate_hz`` for ``warmup_s + seconds``; per-sample records."""
     from _serve import log_samples
 
@@ -191,7 +200,7 @@ def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float,
     lost = 0
     started = time.monotonic()
     next_progress = started + 30
-    with Client(address, timeout_s=0.5) as client:
+    with Client(address, timeout_s=0.5, key=key) as client:
         start = time.monotonic()
         for n, sample in enumerate(log_samples(log, repeat=10**6)):
             if n >= n_total:
@@ -306,6 +315,9 @@ def main() -> int:
     source.add_argument("--model", help="a trained run directory")
     source.add_argument("--small", action="store_true",
                         help="a tiny random-weight controller (the tests' size)")
+    source.add_argument("--preset", choices=("paper", "default", "cpu", "tiny"),
+                        help="a random-init model of this training preset, built into "
+                        "OUT/model (latency does not depend on the weights)")
     source.add_argument("--build-paper-model", metavar="DIR",
                         help="only build the paper-size model (random init) into DIR")
     parser.add_argument("--log", help="an X2 log to stream in a loop (default: a generated "
@@ -329,10 +341,17 @@ def main() -> int:
                         help="run the server without its session recording")
     parser.add_argument("--no-page", action="store_true",
                         help="no therapist page (by default one streams over the websocket "
-                        "and changes a command every 30 s)")
+                        "and changes a command every --change-every seconds)")
+    parser.add_argument("--change-every", type=float, default=30.0, metavar="S",
+                        help="seconds between the page's command changes (default 30; the "
+                        "cycle of 4 changes repeats every 4 x S)")
+    parser.add_argument("--note", default=None,
+                        help="a line kept in soak.json (e.g. what else ran on the machine)")
+    parser.add_argument("--keyed", action="store_true",
+                        help="the keyed protocol (version 2): server and client share a key")
     args = parser.parse_args()
     if args.build_paper_model:
-        build_paper_model(Path(args.build_paper_model))
+        build_preset_model(Path(args.build_paper_model), "paper")
         return 0
 
     sys.path.insert(0, str(ROOT / "tests"))
@@ -341,7 +360,12 @@ def main() -> int:
     tmp = tempfile.TemporaryDirectory()
     out = Path(args.out) if args.out else Path(tmp.name) / "out"
     out.mkdir(parents=True, exist_ok=True)
-    model = args.model or str(small_artefact(Path(tmp.name) / "run"))
+    if args.preset:
+        model = str(out / "model")
+        if not (out / "model").exists():
+            build_preset_model(out / "model", args.preset)
+    else:
+        model = args.model or str(small_artefact(Path(tmp.name) / "run"))
     log = Path(args.log) if args.log else generated_log(Path(tmp.name), seconds=30.0)
     port, ui_port = free_port(), free_port()
     token_file = Path(tmp.name) / "token"
@@ -358,11 +382,17 @@ def main() -> int:
         command.append("--no-record")
     if args.realtime_priority is not None:
         command += ["--realtime-priority", str(args.realtime_priority)]
+    key = None
+    if args.keyed:
+        key = secrets.token_bytes(32)
+        key_file = Path(tmp.name) / "key.hex"
+        key_file.write_text(key.hex())
+        command += ["--key-file", str(key_file)]
     process = subprocess.Popen(command, cwd=ROOT, env=os.environ.copy(),
                                stdout=subprocess.DEVNULL)
     load_samples: list[tuple[float, float]] = []
     stop_sampling = threading.Event()
-    therapist = None if args.no_page else Therapist(ui_port, token)
+    therapist = None if args.no_page else Therapist(ui_port, token, args.change_every)
     try:
         health_url = f"http://127.0.0.1:{ui_port}/health"
         before = wait_for_health(health_url, process)
@@ -382,7 +412,7 @@ def main() -> int:
               flush=True)
         started_unix_s = time.time() + args.warmup  # the measured part starts after warm-up
         client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup,
-                        deadline_s)
+                        deadline_s, key)
         server = wait_for_health(health_url, process)
     finally:
         stop_sampling.set()
@@ -402,7 +432,12 @@ def main() -> int:
     whole = server["whole_run"]
     report = {
         "seconds": args.seconds, "rate_hz": args.rate, "warmup_s": args.warmup,
-        "model": args.model or "small", "step_every": args.step_every,
+        "model": args.model or (f"{args.preset} preset, random init" if args.preset
+                                 else "small"),
+        "step_every": args.step_every,
+        "protocol": server["protocol"], "page_change_every_s": args.change_every,
+        "recording": not args.no_record, "page_on": not args.no_page, "note": args.note,
+        "command": " ".join(["python", "scripts/soak.py", *sys.argv[1:]]),
         "realtime_priority": args.realtime_priority,
         "deadline_ms": deadline_s * 1e3,
         "samples_sent": client["samples"], "lost_replies": client["lost_replies"],

@@ -1,6 +1,8 @@
 """What can stall the server is counted: compilations after warm-up, collections, stalls."""
 
+import gc
 import json
+import threading
 import urllib.request
 
 import numpy as np
@@ -78,3 +80,37 @@ def test_slow_pushes_are_kept_as_stalls_with_what_the_server_was_doing(realtime,
     assert stall["doing"]["seq"] == 4
     assert len(watch["gc"]["collections_after_warm_up"]) == 3
     assert np.all(np.asarray(watch["gc"]["collections_after_warm_up"]) >= 0)
+
+
+def test_collections_run_only_on_the_udp_thread_right_after_a_reply(realtime, tmp_path):
+    """With collect_after_reply (jexo serve's), no thread starts a collection by allocating:
+    every collection while serving is the UDP loop's, after its reply went out (this
+    thread allocates plenty meanwhile), and the collector is back on after stop."""
+    samples = log_samples(generated_log(tmp_path, seconds=3.0))
+    started_on = []
+
+    def on_gc(phase, info):
+        if phase == "start":
+            started_on.append((threading.current_thread().name, info["generation"]))
+
+    realtime.reset()
+    assert gc.isenabled()
+    server = JexoServer(realtime, collect_after_reply=True)
+    server.start()
+    gc.callbacks.append(on_gc)
+    kept = []  # survivors count toward generation 0's threshold; freed ones do not
+    try:
+        with SteppedClient(server) as client:
+            for _ in range(60):
+                client.exchange(next(samples))
+                kept.extend([i] for i in range(1000))
+            assert not gc.isenabled()
+            policy = health(server)["watch"]["gc"]["policy"]
+    finally:
+        gc.callbacks.remove(on_gc)
+        server.stop()
+    assert gc.isenabled()
+    assert policy == "after_reply"
+    assert len(started_on) >= 30  # Python's own thresholds: one per 700 allocations
+    assert {name for name, _ in started_on} == {"jexo-udp"}
+    assert {generation for _, generation in started_on} >= {0, 1}

@@ -119,7 +119,8 @@ def run(args) -> int:
         server = JexoServer(controller, host=args.host, port=args.port, ui_port=args.ui_port,
                             session=Session(on_disconnect=args.on_disconnect), token=token,
                             peer=args.peer, ramp=ramp,
-                            realtime_priority=args.realtime_priority, key=key)
+                            realtime_priority=args.realtime_priority, key=key,
+                            collect_after_reply=True)
     except OSError as err:
         raise ConfigError(f"cannot bind {args.host} (UDP {args.port}, page {args.ui_port}): "
                           f"{err.strerror}") from None

@@ -96,12 +96,15 @@ class JexoServer:
     UDP loop's thread at this SCHED_FIFO priority (Linux, needs CAP_SYS_NICE). ``key``
     (32 bytes): the keyed protocol, version 2 (:mod:`jexo.serve.keyed`), for a shared
     network; None: version 1, for loopback or a point-to-point cable.
+    ``collect_after_reply``: garbage collection only right after a reply
+    (:class:`jexo.serve.watch.CollectAfterReply`; process-wide: ``jexo serve`` turns it on).
     """
 
     def __init__(self, realtime: RealtimeController, host: str = "127.0.0.1", port: int = 0,
                  ui_port: int = 0, session: Session | None = None, token: str | None = None,
                  peer: str | None = None, ramp: CommandRamp | None = None, recorder=None,
-                 realtime_priority: int | None = None, key: bytes | None = None):
+                 realtime_priority: int | None = None, key: bytes | None = None,
+                 collect_after_reply: bool = False):
         if token is None and not is_loopback(host):
             raise ConfigError(f"binding beyond loopback ({host}) needs a page token")
         self.token = token
@@ -115,7 +118,8 @@ class JexoServer:
         self.session.listeners.append(lambda entry: self.watch.note("session", entry["action"]))
         self.udp = UdpServer(realtime, self.session, self.metrics, host, port, peer=peer,
                              ramp=self.ramp, realtime_priority=realtime_priority,
-                             watch=self.watch, key=key)
+                             watch=self.watch, key=key,
+                             collect_after_reply=collect_after_reply)
         self.udp_address = self.udp.address
         self._ui_socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._ui_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -150,8 +154,10 @@ class JexoServer:
 
     def _health_extra(self) -> dict:
         stepper = self.udp.stepper
+        watch = self.watch.snapshot()
+        watch["gc"]["policy"] = "after_reply" if self.udp.collector else "automatic"
         body = {"protocol": {"version": self.udp.version, "keyed": self.udp.key is not None},
-                "watch": self.watch.snapshot(),
+                "watch": watch,
                 "step_thread": {"backlog": stepper.backlog, "skipped_steps": stepper.skipped_steps,
                                 "errors": stepper.errors, "hold_ms": stepper.hold_s * 1e3}}
         if self.recorder is None:

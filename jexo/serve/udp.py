@@ -54,7 +54,7 @@ from jexo.serve.protocol import (
 from jexo.serve.ramp import CommandRamp
 from jexo.serve.session import Published, Session
 from jexo.serve.stepper import N_OUTPUTS, Stepper
-from jexo.serve.watch import Watch
+from jexo.serve.watch import CollectAfterReply, Watch
 
 logger = logging.getLogger("jexo.serve")
 
@@ -130,7 +130,10 @@ class UdpServer:
     ``realtime``: the driver; from now on only this server's step thread pushes into it.
     ``recorder`` (optional): an object with ``record(row)`` taking one tuple per handled
     sample (see :data:`jexo.serve.record.STREAM_COLUMNS`); it must not block. ``key``
-    (32 bytes): speak the keyed protocol (version 2) only.
+    (32 bytes): speak the keyed protocol (version 2) only. ``collect_after_reply``: turn
+    the automatic garbage collector off while serving and collect right after each reply
+    (:class:`jexo.serve.watch.CollectAfterReply`; process-wide, so ``jexo serve``'s, not a
+    library default).
     """
 
     def __init__(self, realtime: RealtimeController, session: Session, metrics: Metrics,
@@ -138,7 +141,7 @@ class UdpServer:
                  peer: str | None = None,
                  ramp: CommandRamp | None = None, recorder=None,
                  realtime_priority: int | None = None, watch: Watch | None = None,
-                 key: bytes | None = None):
+                 key: bytes | None = None, collect_after_reply: bool = False):
         if peer is None and key is None and not is_loopback(host):
             raise ConfigError(f"binding UDP beyond loopback ({host}) needs a peer: the address "
                               f"of the exoskeleton's computer (--peer HOST[:PORT]), or the "
@@ -167,6 +170,7 @@ class UdpServer:
         self.socket.settimeout(poll_s)  # how often the loop looks at the stop flag
         self.address = self.socket.getsockname()
         self._sequences = SequenceTracker()
+        self.collector = CollectAfterReply() if collect_after_reply else None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -231,10 +235,22 @@ class UdpServer:
         """Receive, handle and answer datagrams until :meth:`stop`."""
         if self.realtime_priority is not None:
             self._raise_priority()
+        collector = self.collector
+        if collector is not None:
+            collector.start()
+        try:
+            self._serve(collector)
+        finally:
+            if collector is not None:
+                collector.stop()
+
+    def _serve(self, collector) -> None:
         while not self._stop.is_set():
             try:
                 datagram, sender = self.socket.recvfrom(MAX_DATAGRAM)
             except TimeoutError:
+                if collector is not None:  # idle: the page's and recorder's garbage
+                    collector.after_reply()
                 continue
             except OSError:
                 if self._stop.is_set():
@@ -255,6 +271,8 @@ class UdpServer:
                         self._stalled(received, sending, sent)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
+            if collector is not None:
+                collector.after_reply()
 
     def _stalled(self, received: float, sending: float, sent: float) -> None:
         """Keep a slow reply with where its time went (ms per phase)."""

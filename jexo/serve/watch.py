@@ -5,7 +5,9 @@
   ``/jax/core/compile/backend_compile_duration``); after the warm-up a serving loop should
   see none (a new argument type, a weak type or a new shape would each cost a compilation,
   seconds on a small CPU).
-- **Garbage collections**: :data:`gc.callbacks` times each collection by generation.
+- **Garbage collections**: :data:`gc.callbacks` times each collection by generation. With
+  :class:`CollectAfterReply` (``jexo serve``) the collector never starts by itself, in the
+  middle of a datagram or a step; the UDP loop runs it right after a reply has gone out.
 - **Stalls**: a reply whose server path, or a push whose latency, passes its threshold is
   kept (the last :data:`MAX_STALLS`) with its wall-clock time, what the server was doing
   (the phase of the datagram it was in, the step thread's queue) and the events of the
@@ -31,6 +33,43 @@ MAX_STALLS = 100
 MAX_EVENTS = 512
 CONTEXT_S = 1.0  # events this long before a stall are kept with it
 MIN_GC_EVENT_S = 2e-4  # shorter collections are counted, not listed as events
+
+
+class CollectAfterReply:
+    """Garbage collection at a moment the loop chooses: automatic collection off, and the UDP
+    loop collects right after sending a reply (or while idle), by Python's own thresholds.
+
+    An automatic collection starts in whichever thread allocates the object that crosses
+    the threshold: the UDP thread between ``recvfrom`` and ``sendto``, or the step thread
+    mid-push, and every other thread waits for it (it holds the GIL). The serving loop
+    leaves no cycles (its objects are freed by reference counting: a soak's collections
+    found 0 objects in nearly all runs), so the collections only cost; here they run when
+    the next sample is still about a sensor period away. The same generations are
+    collected as often as Python would (``gc.get_threshold()``).
+    """
+
+    def __init__(self):
+        self.thresholds = gc.get_threshold()
+        self.active = False
+        self._was_enabled = gc.isenabled()
+
+    def start(self) -> None:
+        self._was_enabled = gc.isenabled()
+        gc.disable()
+        self.active = True
+
+    def stop(self) -> None:
+        if self.active and self._was_enabled:
+            gc.enable()
+        self.active = False
+
+    def after_reply(self) -> None:
+        """Collect now if Python would have by now (generation 0 past its threshold)."""
+        young, middle, old = gc.get_count()
+        first, second, third = self.thresholds
+        if not self.active or young < first:
+            return
+        gc.collect(2 if middle >= second and old >= third else 1 if middle >= second else 0)
 
 
 def _utc(unix_s: float) -> str:
