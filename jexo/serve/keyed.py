@@ -27,7 +27,6 @@ import hmac
 import os
 import secrets
 import struct
-from collections import OrderedDict
 from hashlib import sha256
 from pathlib import Path
 
@@ -134,10 +133,12 @@ def open_datagram(key: bytes | HmacSha256, datagram: bytes, magic: bytes, body_s
 
 class ReplayGuard:
     """Which (stream, counter) pairs are new: per stream the newest counter accepted and a
-    bitmap of the :data:`WINDOW` below it (as IPsec's and DTLS's anti-replay windows)."""
+    bitmap of the :data:`WINDOW` below it (as IPsec's and DTLS's anti-replay windows).
+    Beyond ``max_streams`` the stream seen first is forgotten (streams start when a client
+    does; only a key holder can start one)."""
 
     def __init__(self, max_streams: int = MAX_STREAMS):
-        self._streams: OrderedDict[int, tuple[int, int]] = OrderedDict()
+        self._streams: dict[int, tuple[int, int]] = {}
         self._max = max_streams
 
     def check(self, stream: int, counter: int) -> str | None:
@@ -147,14 +148,13 @@ class ReplayGuard:
         if seen is None:
             self._streams[stream] = (counter, 1)
             if len(self._streams) > self._max:
-                self._streams.popitem(last=False)
+                del self._streams[next(iter(self._streams))]
             return None
         newest, bitmap = seen  # bit i: counter newest - i seen
         if counter > newest:
             shift = counter - newest
             bitmap = ((bitmap << shift) | 1) & ((1 << WINDOW) - 1) if shift < WINDOW else 1
             self._streams[stream] = (counter, bitmap)
-            self._streams.move_to_end(stream)
             return None
         behind = newest - counter
         if behind >= WINDOW or bitmap >> behind & 1:

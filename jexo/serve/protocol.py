@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from jexo import names
 from jexo.errors import JexoError
@@ -77,9 +78,10 @@ class ProtocolError(JexoError, ValueError):
         self.reason = reason
 
 
-@dataclass(frozen=True)
-class SensorMessage:
-    """One sensor sample: ``values`` in :data:`SENSOR_FIELDS` order (SI units)."""
+class SensorMessage(NamedTuple):
+    """One sensor sample: ``values`` in :data:`SENSOR_FIELDS` order (SI units). A named
+    tuple, not a frozen dataclass: the server builds one per datagram, and a frozen
+    dataclass's ``__init__`` costs a few microseconds of the server path's budget."""
 
     seq: int
     client_time_ns: int
