@@ -184,8 +184,10 @@ def test_dead_man_release_ramps_back_when_the_page_goes(realtime, log_path):
             with connect(url, additional_headers=cookie, open_timeout=5, close_timeout=1) as ws:
                 ws.recv(timeout=5)
                 post(server, "api/override", {"feature": "step_length_l", "value": 0.34})
-                for _ in range(600):
+                for i in range(600):
                     reply = client.exchange(next(samples))
+                    if i % 50 == 0:  # the page's heartbeat (a busy machine: 600 take seconds)
+                        ws.send("alive")
             assert reply.mu_f[LENGTH_L] == np.float32(0.34)
             for _ in range(100):  # the server notices the page is gone
                 if server.session.command["overrides"] == {}:

@@ -63,7 +63,7 @@ def test_slow_pushes_are_kept_as_stalls_with_what_the_server_was_doing(realtime,
     realtime.reset()
     server = JexoServer(realtime)
     server.watch.push_s = 0.0  # every push is a "stall": the record's form is under test
-    server.watch.server_path_s = 1e9  # (and no reply is, whatever the machine's load)
+    server.watch.reply_s = 1e9  # (and no reply is, whatever the machine's load)
     server.start()
     try:
         with SteppedClient(server) as client:

@@ -77,8 +77,13 @@ class CommandRamp:
         self.mask = [False] * N_FEATURES
         self.values = [0.0] * N_FEATURES
         self.phase_advance = 0.0
+        self._mask_built: list | None = None  # the mask behind the cached array and bits
         self._arrays = self._build()
         self._settled_on: Target | None = None  # the target last reached (identity check)
+        self._target: Target | None = None  # the target of the cached plain lists below
+        self._goal_mask: list[bool] = []
+        self._goal_values: list[float] = []
+        self._goal_phase = 0.0
 
     @property
     def arrays(self) -> CommandArrays:
@@ -87,9 +92,19 @@ class CommandRamp:
 
     def settled(self, target: Target) -> bool:
         """True when the applied command equals the target (no ramp in progress)."""
-        return (self.phase_advance == target.phase_advance
-                and all(bool(on) == self.mask[i] and (not on or self.values[i] == target.values[i])
-                        for i, on in enumerate(target.mask)))
+        self._read(target)
+        return self.phase_advance == self._goal_phase and all(
+            on == self.mask[i] and (not on or self.values[i] == self._goal_values[i])
+            for i, on in enumerate(self._goal_mask))
+
+    def _read(self, target: Target) -> None:
+        """The target as plain Python lists, once per target (numpy scalars cost ~10x more
+        per element in the per-tick loop)."""
+        if target is not self._target:
+            self._target = target
+            self._goal_mask = [bool(on) for on in target.mask]
+            self._goal_values = [float(v) for v in target.values]
+            self._goal_phase = float(target.phase_advance)
 
     def tick(self, target: Target, self_selected, dt: float) -> CommandArrays:
         """Advance by one server tick of ``dt`` seconds; returns the applied command.
@@ -103,13 +118,15 @@ class CommandRamp:
             self._settled_on = target
             return self._arrays
         dt = min(max(float(dt), 0.0), self.max_tick_s) if math.isfinite(dt) else 0.0
-        live = [math.nan] * N_FEATURES if self_selected is None else [
-            float(x) for x in self_selected]
+        live = ([math.nan] * N_FEATURES if self_selected is None
+                else self_selected.tolist() if isinstance(self_selected, np.ndarray)
+                else [float(x) for x in self_selected])
+        goal_mask, goal_values = self._goal_mask, self._goal_values
         for i in range(N_FEATURES):
-            wanted = bool(target.mask[i])
+            wanted = goal_mask[i]
             if not (wanted or self.mask[i]):
                 continue
-            goal = float(target.values[i]) if wanted else live[i]
+            goal = goal_values[i] if wanted else live[i]
             if wanted and not self.mask[i]:  # switched on: start from the live mean
                 self.mask[i] = True
                 self.values[i] = live[i] if math.isfinite(live[i]) else goal
@@ -125,19 +142,22 @@ class CommandRamp:
                     self.mask[i], self.values[i] = False, 0.0  # back at self-selected
             else:
                 self.values[i] += math.copysign(move, gap)
-        phase_gap = float(target.phase_advance) - self.phase_advance
+        phase_gap = self._goal_phase - self.phase_advance
         phase_move = self.phase_rate * dt
-        self.phase_advance = (float(target.phase_advance) if abs(phase_gap) <= phase_move
+        self.phase_advance = (self._goal_phase if abs(phase_gap) <= phase_move
                               else self.phase_advance + math.copysign(phase_move, phase_gap))
         self._arrays = self._build()
         return self._arrays
 
     def _build(self) -> CommandArrays:
-        arrays = CommandArrays(np.array(self.mask, bool), np.array(self.values, np.float32),
-                               np.float32(self.phase_advance))
-        # The same command as plain numbers, for the session recording (mask as bits).
-        bits = sum(1 << i for i, on in enumerate(self.mask) if on)
-        self.record_fields = (bits, *arrays.values.tolist(), float(arrays.phase_advance))
+        if self.mask != self._mask_built:  # the mask changes rarely: its array and bits kept
+            self._mask_built = list(self.mask)
+            self._mask_array = np.array(self.mask, bool)
+            self._bits = sum(1 << i for i, on in enumerate(self.mask) if on)
+        values = np.array(self.values, np.float32)
+        phase = np.float32(self.phase_advance)
+        arrays = CommandArrays(self._mask_array, values, phase)
+        self.record_fields = (self._bits, *values.tolist(), float(phase))
         return arrays
 
 

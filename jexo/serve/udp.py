@@ -267,7 +267,7 @@ class UdpServer:
                     self.socket.sendto(reply, sender)
                     sent = time.perf_counter()
                     self.metrics.sent(sending - received, sent - sending)
-                    if sent - received > self.watch.server_path_s:
+                    if sent - received > self.watch.reply_s:
                         self._stalled(received, sending, sent)
                 except OSError as err:
                     logger.warning("could not reply to %s: %s", sender, err)
@@ -280,7 +280,7 @@ class UdpServer:
         phases = {"receive_to_checked": checked - received, "ramp": ramped - checked,
                   "submit": submitted - ramped, "pack_and_publish": sending - submitted,
                   "sendto": sent - sending}
-        self.watch.stall("server_path", sending - received, {
+        self.watch.stall("reply", sent - received, {
             "seq": seq, "phases_ms": {k: round(v * 1e3, 4) for k, v in phases.items()},
             "step_queue": self.stepper.backlog})
 

@@ -8,10 +8,10 @@
 - **Garbage collections**: :data:`gc.callbacks` times each collection by generation. With
   :class:`CollectAfterReply` (``jexo serve``) the collector never starts by itself, in the
   middle of a datagram or a step; the UDP loop runs it right after a reply has gone out.
-- **Stalls**: a reply whose server path, or a push whose latency, passes its threshold is
-  kept (the last :data:`MAX_STALLS`) with its wall-clock time, what the server was doing
-  (the phase of the datagram it was in, the step thread's queue) and the events of the
-  second before it (collections, compilations, therapist changes, recorder flushes).
+- **Stalls**: a reply (recvfrom to sendto returned), or a push whose latency, passes its
+  threshold is kept (the last :data:`MAX_STALLS`) with its wall-clock time, what the
+  server was doing (the phase of the datagram it was in, the step thread's queue) and the
+  events of the second before it (collections, compilations, therapist changes, recorder flushes).
 
 The counters are plain integers written by the thread the event happens on; ``/health``
 reads them (``Watch.snapshot``).
@@ -31,7 +31,8 @@ TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 MAX_STALLS = 100
 MAX_EVENTS = 512
-CONTEXT_S = 1.0  # events this long before a stall are kept with it
+CONTEXT_S = 1.0  # events this long before a stall are kept with it,
+STALL_EVENTS = 16  # the longest this many of them
 MIN_GC_EVENT_S = 2e-4  # shorter collections are counted, not listed as events
 
 
@@ -80,12 +81,14 @@ class Watch:
     """Counts compilations and collections, keeps recent events and stalls.
 
     Args:
-        server_path_s: a reply whose server path (receive -> sendto) is longer is a stall.
+        reply_s: a reply that took longer from ``recvfrom`` returning to ``sendto``
+            returning is a stall (its phases say where the time went: the server's own
+            path, or the sendto call, in which the kernel may switch to the client).
         push_s: a push (arrival -> result) longer than this is a stall (the deadline).
     """
 
-    def __init__(self, server_path_s: float = 1e-3, push_s: float = 3e-3):
-        self.server_path_s, self.push_s = server_path_s, push_s
+    def __init__(self, reply_s: float = 1e-3, push_s: float = 3e-3):
+        self.reply_s, self.push_s = reply_s, push_s
         self.traces = 0
         self.compilations = 0
         self.compile_s = 0.0
@@ -159,16 +162,19 @@ class Watch:
 
     # --- stalls ----------------------------------------------------------------------------
     def stall(self, what: str, seconds: float, doing: dict) -> None:
-        """Keep one stall: ``what`` (server_path, push), how long, what the server was doing."""
+        """Keep one stall: ``what`` (reply, push), how long, what the server was doing."""
         now = time.perf_counter()
         with self._lock:
             recent = [{"ago_ms": round((now - t) * 1e3, 3), "kind": kind, "detail": detail,
                        "ms": round(duration * 1e3, 3)}
                       for t, _, kind, detail, duration in list(self._events)
                       if now - t <= CONTEXT_S + seconds]
+            longest = sorted(recent, key=lambda event: -event["ms"])[:STALL_EVENTS]
             self.stall_count += 1
             self.stalls.append({"time_utc": _utc(time.time()), "what": what,
-                                "ms": seconds * 1e3, "doing": doing, "recent_events": recent})
+                                "ms": seconds * 1e3, "doing": doing,
+                                "recent_events": sorted(longest, key=lambda e: -e["ago_ms"]),
+                                "recent_events_total": len(recent)})
 
     def snapshot(self) -> dict:
         """The counters, the stalls and the latest compilation (the /health body's part)."""
@@ -187,7 +193,7 @@ class Watch:
                        self.gc_pause_s, warm["pause_s"], strict=True)],
                    "max_pause_ms_after_warm_up": self.gc_max_pause_s * 1e3,
                    "frozen_objects": gc.get_freeze_count()},
-            "stall_thresholds_ms": {"server_path": self.server_path_s * 1e3,
+            "stall_thresholds_ms": {"reply": self.reply_s * 1e3,
                                     "push": self.push_s * 1e3},
             "stalls_total": self.stall_count,
             "stalls": stalls,
