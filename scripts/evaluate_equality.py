@@ -4,12 +4,14 @@
         --out docs/equality/evaluate.json
 
 ``--old`` is a checkout of the earlier commit (``git worktree add /tmp/eq_old 1d70db5``),
-``--new`` this one (default: the repository this script is in). One data set and one tiny
-artefact, both made with the OLD code (so the new code also reads what the old one wrote),
-are evaluated by each codebase in its own process, same command line. The JSON written holds
-both results, both commits, and per shared key whether they agree: ``equal`` (every common
-number bitwise the same), else the largest absolute difference and the keys that differ.
-Keys that only the new code reports (new measurements) are listed, not compared.
+``--new`` one or more later ones (default: the repository this script is in; e.g. the end of
+a refactor and today's main). One data set and one tiny artefact, both made with the OLD
+code (so the new code also reads what the old one wrote), are evaluated by each codebase in
+its own process, same command line. The JSON written holds every result, every commit, and
+per later commit whether it agrees with the old one on the keys both report: ``equal``
+(every common number bitwise the same), else the largest absolute difference and the keys
+that differ. Keys that only the later code reports (new measurements) are listed, not
+compared.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def leaves(tree, prefix: str = ""):
 def compare(old: dict, new: dict) -> dict:
     """Agreement of the keys both results have; the keys only one of them has."""
     a, b = dict(leaves(old)), dict(leaves(new))
-    differing, largest = [], 0.0
+    differing, largest, by_part = [], 0.0, {}
     for key in a.keys() & b.keys():
         x, y = a[key], b[key]
         if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
@@ -68,10 +70,17 @@ def compare(old: dict, new: dict) -> dict:
         if x != y:
             differing.append(key)
             if isinstance(x, (int, float)) and isinstance(y, (int, float)):
-                largest = max(largest, abs(float(x) - float(y)))
+                diff = abs(float(x) - float(y))
+                relative = diff / max(abs(float(x)), abs(float(y)), 1e-300)
+                largest = max(largest, diff)
+                part = by_part.setdefault(key.split(".")[0], {"values": 0, "max_abs": 0.0,
+                                                              "max_relative": 0.0})
+                part["values"] += 1
+                part["max_abs"] = max(part["max_abs"], diff)
+                part["max_relative"] = max(part["max_relative"], relative)
     return {"equal": not differing and not (a.keys() - b.keys()),
             "compared_values": len(a.keys() & b.keys()), "differing_keys": sorted(differing),
-            "max_abs_difference": largest,
+            "max_abs_difference": largest, "differences_by_key": by_part,
             "only_old": sorted(a.keys() - b.keys()),
             "only_new_top_level": sorted({k.split(".")[0].split("[")[0]
                                           for k in b.keys() - a.keys()}),
@@ -98,13 +107,15 @@ def machine() -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--old", required=True, type=Path, help="checkout of the earlier commit")
-    parser.add_argument("--new", type=Path, default=REPO, help="checkout to compare (this one)")
+    parser.add_argument("--new", type=Path, action="append",
+                        help="checkout to compare with --old (repeatable; default: this one)")
     parser.add_argument("--work", type=Path, help="data and artefact directory (kept; reused)")
     parser.add_argument("--out", type=Path, default=REPO / "docs/equality/evaluate.json")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="jexo-equality-"))
     work.mkdir(parents=True, exist_ok=True)
-    old, new = args.old.resolve(), args.new.resolve()
+    old = args.old.resolve()
+    news = [p.resolve() for p in (args.new or [REPO])]
     steps = [("train", ["generate", "--out", "train", "--subjects", "3", "--seed", "1",
                         "--minutes", "1"]),
              ("test", ["generate", "--out", "test", "--subjects", "2", "--seed", "7",
@@ -115,30 +126,33 @@ def main() -> int:
         if not (work / made).exists():
             print(f"[old] jexo {' '.join(command)}")
             jexo(old, *command, cwd=work)
-    results = {}
-    for name, code in (("old", old), ("new", new)):
+    results = []
+    for code in [old, *news]:
+        name = "old" if code == old else f"new{len(results)}"
         print(f"[{name}] jexo evaluate ({code})")
         out = work / f"evaluate_{name}.json"
         jexo(code, "evaluate", "--model", "run", "--data", "test", "--json", str(out),
              *EVALUATE_ARGS, cwd=work)
-        results[name] = json.loads(out.read_text())
+        results.append(json.loads(out.read_text()))
     report = {
         "what": "jexo evaluate (accuracy, calibration, command response of the whole "
-                "controller) by two codebases on the same logs and the same artefact",
+                "controller) by several codebases on the same logs and the same artefact",
         "data": "jexo generate --subjects 3 --seed 1 --minutes 1 (training), --subjects 2 "
                 "--seed 7 --minutes 1 (test); jexo train --config tiny; all by the old code",
         "evaluate_args": EVALUATE_ARGS,
-        "old": commit(old), "new": commit(new),
-        "comparison": compare(results["old"], results["new"]),
+        "old": {**commit(old), "result": results[0]},
+        "new": [{**commit(code), "comparison": compare(results[0], result), "result": result}
+                for code, result in zip(news, results[1:], strict=True)],
         "machine": machine(),
-        "results": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
-    c = report["comparison"]
-    print(f"equal: {c['equal']} ({c['compared_values']} values compared, max abs difference "
-          f"{c['max_abs_difference']:.3g}, differing {len(c['differing_keys'])}); new keys: "
-          f"{c['only_new_top_level']}; wrote {args.out}")
+    for entry in report["new"]:
+        c = entry["comparison"]
+        print(f"{entry['commit'][:8]}: equal {c['equal']} ({c['compared_values']} values "
+              f"compared, max abs difference {c['max_abs_difference']:.3g}, differing "
+              f"{len(c['differing_keys'])}); new keys: {c['only_new_top_level']}")
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -23,19 +23,50 @@ def demo_dir(tmp_path_factory):
     return out
 
 
-def test_report_numbers_are_finite_and_in_range(demo_dir):
+@pytest.fixture(scope="module")
+def mean_predictor_mae(demo_dir):
+    """The trivial predictor's MAE per step feature: the training subjects' mean feature
+    predicted for every window, on the validation and on the external subjects."""
+    import numpy as np
+
+    from jexo.data.dataset import load_dataset
+    from jexo.names import FEATURES
+
+    report = json.loads((demo_dir / "report.json").read_text())
+    cohort = load_dataset(demo_dir / "cohort" / "train")
+    validation = cohort.subject_rows(report["train"]["validation_subjects"])
+    training = np.setdiff1d(np.arange(len(cohort)), validation)
+    mean = cohort.features[training].mean(axis=0)
+    out = {}
+    for name, labels in (("validation", cohort.features[validation]),
+                         ("external", load_dataset(demo_dir / "cohort" / "external").features)):
+        error = np.abs(labels - mean).mean(axis=0)
+        out[name] = {f: float(error[i]) for i, f in enumerate(FEATURES) if f.startswith("step")}
+    return out
+
+
+def test_the_trained_model_beats_trivial_predictors(demo_dir, mean_predictor_mae):
+    """Bounds a broken model fails: better than the training mean on the step length and
+    clearance (and not much worse on height and velocity, which tiny learns least), the gait
+    phase far better than any constant (25 % mean error on walking), the CPM better than its
+    mean (R2 > 0), and the calibrated 2-sigma coverage near its nominal 0.954."""
     report = json.loads((demo_dir / "report.json").read_text())
     assert (demo_dir / "report.md").read_text().count("![") >= 4  # the figures are linked
     for name in ("validation", "external"):
-        ev = report["evaluate"][name]
+        ev, trivial = report["evaluate"][name], mean_predictor_mae[name]
         for feature, mae in ev["fem_mae"].items():
-            limit = 0.5 if "velocity" in feature else 0.3  # m or m/s: far above any sane MAE
-            assert 0.0 <= mae < limit, (name, feature, mae)
-        assert 0.0 <= ev["phase_error_pct"]["l"] < 50.0
-        assert -1.0 < ev["cpm_r2"]["overall"] <= 1.0
+            factor = 1.0 if ("length" in feature or "clearance" in feature) else 1.15
+            assert mae < factor * trivial[feature], (name, feature, mae, trivial[feature])
+        for leg in ("l", "r"):
+            assert ev["phase_error_pct"][leg] < 10.0, (name, ev["phase_error_pct"])
+        assert ev["cpm_r2"]["overall"] > 0.1, (name, ev["cpm_r2"])
         for part in ("fem", "cpm"):
             cov = ev["calibration"][part]["coverage_2sigma"]
-            assert 0.0 <= cov <= 1.0
+            assert 0.85 <= cov <= 0.99, (name, part, cov)
+
+
+def test_closed_loop_numbers_are_finite_and_in_range(demo_dir):
+    report = json.loads((demo_dir / "report.json").read_text())
     loop = report["closed_loop"]
     for kind in ("hip", "knee"):
         power = loop["power_w"][kind]
@@ -46,6 +77,10 @@ def test_report_numbers_are_finite_and_in_range(demo_dir):
     assert all(math.isfinite(row["rom_knee_deg"]) and row["rom_knee_deg"] > 5.0
                for row in loop["segments"] if "transparent" not in row["name"])
     assert report["evaluate"]["latency_ms"] > 0.0
+    words = (demo_dir / "report.md").read_text().lower()
+    for development_talk in ("issue ", "this session", "round one", "round two",
+                             "closing note"):
+        assert development_talk not in words, development_talk  # words for users
 
 
 def test_rerun_reuses_every_stage(demo_dir, capsys):

@@ -28,6 +28,7 @@ class DemoConfig:
     external_subjects: int = 2  # paper: 2 new users for the online test
     minutes: float = 4.0  # walking per subject, shared by the two controller conditions
     train_preset: str = "default"  # jexo.train.config: the conv FEM design
+    fem_steps_per_epoch: int | None = None  # None: the preset's
     eval_windows: int = 3000
     eval_samples: int = 64
     sim_segment_s: float = 6.0  # simulated seconds per protocol segment
@@ -38,7 +39,10 @@ class DemoConfig:
 
     @classmethod
     def quick(cls) -> DemoConfig:
-        return cls(minutes=1.5, train_preset="tiny", eval_windows=800, eval_samples=32,
+        # tiny's own 4 FEM steps an epoch learn no gait phase (17 % error, no better than
+        # the training mean on any step feature); 60 learn it (3 %) at ~15 s more CPU.
+        return cls(minutes=1.5, train_preset="tiny", fem_steps_per_epoch=60,
+                   eval_windows=800, eval_samples=32,
                    sim_segment_s=3.0, sim_samples=32, findings_subjects=1, findings_s=6.0)
 
 
@@ -58,7 +62,9 @@ def run_demo(out: str | Path, config: DemoConfig, *, force: bool = False,
     cohort_params = {"subjects": config.subjects, "external": config.external_subjects,
                      "minutes": config.minutes, "seed": config.seed}
     cohort, _ = stage("cohort", cohort_params, lambda d: _cohort(d, config))
-    run_dir, train_summary = stage("train", {"preset": config.train_preset, **cohort_params},
+    run_dir, train_summary = stage("train", {"preset": config.train_preset,
+                                             "fem_steps_per_epoch": config.fem_steps_per_epoch,
+                                             **cohort_params},
                                    lambda d: _train(d, cohort / "train", config))
     _, eval_summary = stage("evaluate", {"windows": config.eval_windows,
                                          "samples": config.eval_samples, **cohort_params},
@@ -95,7 +101,11 @@ def _train(stage_dir: Path, data: Path, config: DemoConfig) -> dict:
     from jexo.train.fit import train_controller
 
     dataset = load_dataset(data)
-    params, meta, report = train_controller(dataset, preset(config.train_preset),
+    train_config = preset(config.train_preset)
+    if config.fem_steps_per_epoch is not None:
+        train_config = dataclasses.replace(train_config, fem_optim=dataclasses.replace(
+            train_config.fem_optim, max_steps_per_epoch=config.fem_steps_per_epoch))
+    params, meta, report = train_controller(dataset, train_config,
                                             log_path=stage_dir / "train_log.jsonl")
     meta.provenance["data"] = f"jexo demo synthetic cohort (seed {config.seed})"
     save_artefact(stage_dir, params, meta)
