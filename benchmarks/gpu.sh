@@ -8,7 +8,8 @@
 #   cpu     : the host CPU's kernel paths (AVX-512, AVX512-BF16, AMX where it has them) against
 #             float64: tests/test_kernels_paths.py + tests/test_fused.py on JAX's CPU backend
 #   all     : latency, batch, sim in turn
-# Seconds per part: LATENCY_S, GRAPH_S, BATCH_S, SIM_S, CPU_S (defaults below).
+# Seconds per part: LATENCY_S, GRAPH_S, BATCH_S, SIM_S, CPU_S (defaults below); SIM_IMPLS:
+# the controller impls of the sim part (default "fast xla").
 # Each part is bounded by `timeout` so that what finished still comes back.
 set -uo pipefail
 OUT=${OUT:-out}
@@ -50,7 +51,7 @@ batch() {
 }
 
 sim() {
-  for impl in fast xla; do
+  for impl in ${SIM_IMPLS:-fast xla}; do
     timeout "${SIM_S:-200}" python3 benchmarks/sim_throughput.py --batches 1024,4096 --duration 2 \
       --repeats 1 --controller-impl "$impl" --json "$OUT/gpu_sim_throughput_$impl.json" 2>&1 \
       | grep -v -i "warp"
