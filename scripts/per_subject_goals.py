@@ -19,17 +19,22 @@ difference from the controller's own step on 64 windows). The JSON names the CPU
 its vector ISA and the load.
 
     python scripts/per_subject_goals.py --model RUN --data HELDOUT --json OUT.json
+    # or in parts (--subjects S01,S02 ...), then:
+    python scripts/per_subject_goals.py --merge PART.json ... --json OUT.json
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import time
-from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as jexo calibrate (see its run())
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 from jexo.bench.report import machine_info
 from jexo.data.dataset import Dataset, load_dataset
@@ -90,8 +95,10 @@ def subsample(data: Dataset, limit: int, seed: int) -> Dataset:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", required=True, help="the cohort controller (jexo train run)")
-    parser.add_argument("--data", required=True, help="held-out logs, one folder per subject")
+    parser.add_argument("--model", help="the cohort controller (jexo train run)")
+    parser.add_argument("--data", help="held-out logs, one folder per subject")
+    parser.add_argument("--merge", nargs="+", metavar="PART",
+                        help="combine the JSONs of runs on parts of the subjects instead")
     parser.add_argument("--json", required=True)
     parser.add_argument("--minutes", type=float, default=2.0)
     parser.add_argument("--methods", default=",".join(METHODS))
@@ -99,6 +106,10 @@ def main() -> int:
                         help="random windows per subject and test set (default 3000)")
     parser.add_argument("--subjects", default=None, help="comma-separated ids (default all)")
     args = parser.parse_args()
+    if args.merge:
+        return merge(args.merge, args.json)
+    if not (args.model and args.data):
+        parser.error("--model and --data are needed (or --merge)")
     params, meta = load_artefact(args.model, channels=None)
     step_cfg = StepConfig(fem=meta.fem, cpm=meta.cpm)
     pipeline = PipelineConfig(channels=tuple(meta.channels))
@@ -120,7 +131,8 @@ def main() -> int:
         results["training"]["cpm"] = {k: train["cpm"].get(k) for k in ("epochs", "seconds",
                                                                          "stopped_by")}
         results["training"]["wall_seconds"] = train.get("wall_seconds")
-    for index, name in enumerate(names):
+    for name in names:
+        index = sorted(facts).index(name)  # the subject's own subsample, however split
         logs = sorted(p for p in data_dir.rglob("*.csv") if side[p.stem]["subject_id"] == name)
         transparent = [p for p in logs if side[p.stem]["controller_condition"] == "transparent"]
         transparent.sort(key=lambda p: (bool(side[p.stem].get("instructed")), str(p)))
@@ -178,6 +190,24 @@ def main() -> int:
     results["machine"] = machine()
     Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
     print(json.dumps(results["summary"], indent=1))
+    return 0
+
+
+def merge(parts: list[str], out: str) -> int:
+    """One JSON of several runs on parts of the subjects (same model, data, settings)."""
+    docs = [json.loads(Path(p).read_text()) for p in parts]
+    merged = {k: v for k, v in docs[0].items() if k not in ("subjects", "summary", "machine")}
+    for doc in docs[1:]:
+        for key in ("model", "data", "minutes", "max_windows"):
+            if doc[key] != merged[key]:
+                raise SystemExit(f"parts differ in {key}: {doc[key]!r} vs {merged[key]!r}")
+    merged["subjects"] = {n: s for d in docs for n, s in sorted(d["subjects"].items())}
+    merged["machine"] = {"parts": [d["machine"] for d in docs],
+                         "note": "the parts ran at the same time, each its own process"}
+    methods = [m for m in METHODS if all(m in s for s in merged["subjects"].values())]
+    merged["summary"] = summarize(merged["subjects"], methods)
+    Path(out).write_text(json.dumps(merged, indent=1) + "\n")
+    print(json.dumps(merged["summary"], indent=1))
     return 0
 
 

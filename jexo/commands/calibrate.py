@@ -34,8 +34,13 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import json
     import os
+
+    # The refit is many small float64 products: OpenBLAS's threads cost more than they give
+    # there, and on a loaded machine their spin-waits made it ~20x slower (measured). Set
+    # before numpy loads; an explicit setting wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import json
     import time
     from pathlib import Path
 

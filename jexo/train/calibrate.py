@@ -303,6 +303,10 @@ def calibrate_controller(params: ControllerParams, meta: ArtefactMeta, dataset: 
 
     Raises:
         JexoError: channels that differ from the controller's, or no windows.
+
+    Speed: the ridge refit is many small float64 products; with OpenBLAS's threads on a
+    loaded machine it ran ~20x slower than with ``OPENBLAS_NUM_THREADS=1`` (which
+    ``jexo calibrate`` sets).
     """
     started = time.perf_counter()
     if tuple(dataset.channels) != tuple(meta.channels):
