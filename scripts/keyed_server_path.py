@@ -4,7 +4,10 @@ Two servers in one process (the tests' small model, step every 7th sample, no pa
 recording), one keyed and one not, each fed by its own client; samples alternate between
 them at ``--rate`` per server, so both see the same machine load at the same moments. Each
 server's own path (receive -> reply handed to sendto: checks and tag, ramp, hand-over,
-reply and its tag) comes from its whole-run histogram, as in ``/health``.
+reply and its tag) comes from its whole-run histogram, as in ``/health``. That is wall
+time, which a loaded machine stretches by pre-empting the thread mid-datagram; so the
+same datagrams' ``UdpServer.handle`` is then also timed in CPU time of the calling thread
+(``time.thread_time_ns``), which the scheduler does not stretch.
 
     python scripts/keyed_server_path.py --samples 20000 --out benchmarks/soak_keyed_path.json
 """
@@ -18,6 +21,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -68,6 +73,19 @@ def main() -> int:
         load.append(loadavg())
         report = {name: server.metrics.whole_run_percentiles("server")
                   for name, server in servers.items()}
+        cpu_us = {name: [] for name in servers}
+        packers = {name: Client(server.udp_address, key=clients[name].key)
+                   for name, server in servers.items()}
+        for n in range(args.samples):
+            time.sleep(0.001)
+            sample = next(samples)
+            sample["time"] = n / args.rate
+            for name in (("keyed", "unkeyed") if n % 2 else ("unkeyed", "keyed")):
+                datagram = packers[name].pack(sample)
+                started = time.thread_time_ns()
+                servers[name].udp.handle(datagram, ("127.0.0.1", 9))
+                cpu_us[name].append((time.thread_time_ns() - started) / 1e3)
+        load.append(loadavg())
     finally:
         for server in servers.values():
             server.stop()
@@ -79,6 +97,8 @@ def main() -> int:
         "server_path_ms": report,
         "keyed_minus_unkeyed_us": {q: round((report["keyed"][q] - report["unkeyed"][q]) * 1e3, 2)
                                    for q in ("p50_ms", "p99_ms", "p999_ms")},
+        "handle_cpu_us": {name: {q: float(np.percentile(values, p)) for q, p in (
+            ("p50", 50), ("p99", 99), ("p999", 99.9))} for name, values in cpu_us.items()},
         "loadavg_1min": load, "machine": machine(), "note": args.note,
         "command": " ".join(["python", "scripts/keyed_server_path.py", *sys.argv[1:]]),
     }

@@ -391,6 +391,12 @@ def main() -> int:
     process = subprocess.Popen(command, cwd=ROOT, env=os.environ.copy(),
                                stdout=subprocess.DEVNULL)
     load_samples: list[tuple[float, float]] = []
+    stalls: dict[tuple, dict] = {}
+
+    def collect_stalls(latest: list[dict]) -> None:
+        for stall in latest:
+            stalls[(stall["time_utc"], stall["what"], stall["doing"].get("seq"))] = stall
+
     stop_sampling = threading.Event()
     therapist = None if args.no_page else Therapist(ui_port, token, args.change_every)
     try:
@@ -399,10 +405,15 @@ def main() -> int:
         deadline_s = before["deadline_s"]
         started = time.monotonic()
 
-        def sample_load():
+        def sample_load():  # and the server's stalls: it keeps only its latest 100
             while not stop_sampling.is_set():
                 load_samples.append((time.monotonic() - started, loadavg()))
                 stop_sampling.wait(10)
+                try:
+                    with urllib.request.urlopen(health_url, timeout=5) as response:
+                        collect_stalls(json.load(response)["watch"]["stalls"])
+                except OSError:
+                    pass
 
         threading.Thread(target=sample_load, daemon=True).start()
         if therapist is not None:
@@ -414,6 +425,7 @@ def main() -> int:
         client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup,
                         deadline_s, key)
         server = wait_for_health(health_url, process)
+        collect_stalls(server["watch"]["stalls"])
     finally:
         stop_sampling.set()
         if therapist is not None:
@@ -481,7 +493,9 @@ def main() -> int:
         "gc": watch["gc"],
         "stalls_total": watch["stalls_total"],
         "stall_thresholds_ms": watch["stall_thresholds_ms"],
-        "stalls": watch["stalls"],
+        "stalls": sorted(stalls.values(), key=lambda stall: stall["time_utc"]),
+        "stalls_note": "the server keeps its latest 100; the soak reads /health every 10 s "
+                       "and keeps every one it saw (stalls_total counts all)",
         "step_thread": server["step_thread"],
         "per_second": {"step_max_ms": per_second(client["step_ms"], args.rate, np.max),
                        "step_p50_ms": per_second(client["step_ms"], args.rate, np.median),
