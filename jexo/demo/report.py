@@ -141,7 +141,7 @@ def command_response_section(response: dict | None) -> list[str]:
     goals = response.get("goals", {})
     if goals:
         met = sum(g["met"] for g in goals.values())
-        lines.append(f"- command-response goals (jexo/evaluate/goals.py) met: {met} of "
+        lines.append(f"- command-response goals met (jexo/evaluate/goals.py): {met} of "
                      f"{len(goals)} ("
                      + "; ".join(f"{name} {g['value']:.3g} {g['target']}"
                                  f"{'' if g['met'] else ' MISSED'}"
