@@ -123,7 +123,7 @@ def calibration_data(source, channels: Sequence[str], minutes: float = DEFAULT_M
     """
     if not minutes > 0:
         raise JexoError(f"calibration minutes must be positive, got {minutes}")
-    pipeline = PipelineConfig(channels=tuple(channels))
+    pipeline = PipelineConfig.for_controller(tuple(channels))  # with its stride memory or not
     budget = 60.0 * minutes
     used: list[tuple[ProcessedTrial, Path, float]] = []
     users: set[str] = set()
