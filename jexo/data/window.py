@@ -13,7 +13,10 @@ sees when serving. Per raw sample (:data:`RAW_COLUMNS` order):
    write them into a ring buffer of ``window_length`` points;
 4. a stretch longer than ``max_gap_s`` without an accepted sample (dropped or rejected
    samples) is not bridged: the buffer restarts at this sample, which becomes the new anchor
-   (``info.restart`` and ``info.gap``).
+   (``info.restart`` and ``info.gap``);
+5. with ``cfg.memory``, update the stride memory (:mod:`jexo.data.stride_memory`: each leg's
+   last completed stride, measured from the raw samples so far); :func:`fem_window` appends
+   it to the window as constant channels, the FEM input of a controller trained with it.
 
 Pure and jittable, fixed shapes, float32 or float64 (the state's dtype; :func:`init`). Time
 enters only as ``dt`` (seconds since the previous sample, computed by the caller in float64)
