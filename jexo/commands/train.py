@@ -20,7 +20,9 @@ def add_arguments(parser) -> None:
                              "size), cpu (the paper's design, toy size), tiny (tests)")
     parser.add_argument("--seed", type=int, default=None, help="override the preset's seed")
     parser.add_argument("--max-epochs", type=int, default=None,
-                        help="cap the preset's FEM and CPM epochs (early stopping still applies)")
+                        help="cap the preset's FEM and CPM epochs (early stopping still applies; "
+                             "the default preset's epoch is a validation check every 80 "
+                             "(FEM) or 120 (CPM) steps)")
     parser.add_argument("--stride-memory", action="store_true",
                         help="the FEM also sees each leg's last completed stride, measured "
                              "causally from the stream (TrainConfig.stride_memory)")
@@ -67,7 +69,8 @@ def run(args) -> int:
     report["wall_seconds"] = round(time.perf_counter() - started, 1)
     (out / REPORT_FILE).write_text(json.dumps(report, indent=1) + "\n")
     print(f"trained in {report['seconds']:.0f} s (FEM {report['fem']['epochs']} epochs, "
-          f"CPM {report['cpm']['epochs']} epochs); validation subjects "
+          f"stopped by {report['fem']['stopped_by']}; CPM {report['cpm']['epochs']} epochs, "
+          f"stopped by {report['cpm']['stopped_by']}); validation subjects "
           f"{', '.join(report['validation_subjects'])}")
     print(f"wrote {out / ARTEFACT_DIR}, {out / REPORT_FILE}, {out / LOG_FILE}")
     return 0
