@@ -7,6 +7,7 @@ import pytest
 from _serve import generated_log, log_samples, small_artefact
 
 from jexo.serve.client import Client
+from jexo.serve.protocol import SENSOR_FIELDS
 from jexo.serve.server import JexoServer, load_realtime
 
 RATE_HZ = 333.0
@@ -120,3 +121,54 @@ def test_replies_hold_the_latest_step_and_go_late_when_it_is_overdue(run_dir, lo
         server.stop()
     assert late.status_name == "late" and late.K == (0.0,) * 4 and late.D == (0.0,) * 4
     assert np.all(np.isfinite(late.theta_d)) and late.step_index >= held.step_index
+
+
+class SlowPushes(SlowSteps):
+    """Every push sleeps 10 ms, ingest included: slower than the 3 ms between samples, as
+    on an overloaded machine. Keeps each pushed sample and its dt."""
+
+    def push_after(self, sample, dt, step=True, **options):
+        self.__dict__.setdefault("pushed", []).append((tuple(sample), dt))
+        time.sleep(0.01)
+        return self.realtime.push_after(sample, dt, step=step, **options)
+
+
+class Rows:
+    def __init__(self):
+        self.rows = []
+
+    def record(self, row):
+        self.rows.append(row)
+
+
+def test_a_step_thread_too_far_behind_drops_the_oldest_and_pushes_the_true_intervals(
+        run_dir, log_path):
+    realtime = load_realtime(run_dir, step_every=7, deadline_s=5.0)
+    slow = SlowPushes(realtime)
+    server = JexoServer(slow)
+    stepper = server.udp.stepper
+    stepper.max_backlog, stepper.keep_after_drop = 40, 10
+    rows = Rows()
+    server.udp.recorder = rows
+    server.start()
+    samples = list(log_samples(log_path))[:400]
+    try:
+        out = paced_replies(server, samples)
+        assert stepper.wait_idle(timeout_s=60)
+        body_dropped = server._health_extra()["step_thread"]["dropped_behind"]
+    finally:
+        server.stop()
+    assert len(out) == len(samples)  # every sample answered at once, whatever the step does
+    time_of = {tuple(s[f] for f in SENSOR_FIELDS): s["time"] for s in samples}
+    pushed_times = [time_of[values] for values, _ in slow.pushed]
+    assert stepper.dropped > 0 and body_dropped == stepper.dropped
+    assert len(slow.pushed) + stepper.dropped == len(samples)
+    assert pushed_times == sorted(pushed_times) and pushed_times[-1] == samples[-1]["time"]
+    # Each pushed interval is the time since the previous pushed sample: over a drop, the
+    # dropped samples' intervals together (as replay measures it from the recorded times).
+    dts = [dt for _, dt in slow.pushed]
+    assert dts[0] == 0.0
+    assert dts[1:] == [b - a for a, b in zip(pushed_times, pushed_times[1:], strict=False)]
+    assert max(dts) > 5 / RATE_HZ  # at least one interval spans dropped samples
+    # The recording holds exactly the pushed samples, in order; the dropped are not in it.
+    assert [row[3] for row in rows.rows] == pushed_times

@@ -159,6 +159,7 @@ class JexoServer:
         body = {"protocol": {"version": self.udp.version, "keyed": self.udp.key is not None},
                 "watch": watch,
                 "step_thread": {"backlog": stepper.backlog, "skipped_steps": stepper.skipped_steps,
+                                "dropped_behind": stepper.dropped,
                                 "errors": stepper.errors, "hold_ms": stepper.hold_s * 1e3}}
         if self.recorder is None:
             return {**body, "recording": None}

@@ -27,7 +27,14 @@ arrival of the sample that triggered the step, queueing included.
 
 A step thread that falls behind (a step slower than the samples) ingests the samples that
 waited without stepping on them and steps on the newest one only (``step_skipped`` in
-the recording, so that replay does the same).
+the recording, so that replay does the same). One that falls further behind than
+``max_backlog`` samples (ingest alone slower than the samples: an overloaded machine)
+drops the oldest of them and goes on with the newest ``keep_after_drop``: those are
+pushed with the interval from the last sample it did push (a gap over the loop's bound
+restarts its window, as a gap in the stream would), the dropped ones are neither pushed
+nor recorded, so a replay of the recording, which takes each interval from the recorded
+sample times, does exactly the same. Without the bound the queue, the step latency and
+the memory would grow for as long as the overload lasts.
 """
 
 from __future__ import annotations
@@ -41,11 +48,13 @@ from typing import NamedTuple
 
 from jexo import names
 from jexo.names import STATUS_CODES
-from jexo.propagate.driver import RealtimeController
+from jexo.propagate.driver import RealtimeController, SensorClock
 
 logger = logging.getLogger("jexo.serve")
 
 N_OUTPUTS = 4 * len(names.JOINTS) + 2 * len(names.FEATURES)  # 40 numbers per reference
+MAX_BACKLOG = 2 * names.SENSOR_RATE_HZ  # 2 s of samples waiting: drop the oldest
+KEEP_AFTER_DROP = names.SENSOR_RATE_HZ // 2  # and go on with the newest 0.5 s (> the window)
 _GAINS = slice(2 * len(names.JOINTS), 4 * len(names.JOINTS))  # K and D in wire order
 _ZEROS = [0.0] * N_OUTPUTS
 
@@ -105,9 +114,18 @@ class Stepper:
         pushed: called on the step thread with ``(latency_s, stepped)`` per processed
             sample (the server's metrics), or None.
         watch: a :class:`jexo.serve.watch.Watch` told of each push over its threshold.
+        max_backlog, keep_after_drop: more samples than ``max_backlog`` waiting: all but the
+            newest ``keep_after_drop`` are dropped (module docstring).
     """
 
-    def __init__(self, realtime: RealtimeController, record=None, pushed=None, watch=None):
+    def __init__(self, realtime: RealtimeController, record=None, pushed=None, watch=None,
+                 max_backlog: int = MAX_BACKLOG, keep_after_drop: int = KEEP_AFTER_DROP):
+        if not 1 <= keep_after_drop <= max_backlog:
+            raise ValueError(f"keep_after_drop must be in 1..max_backlog ({max_backlog}), got "
+                             f"{keep_after_drop}")
+        self.max_backlog, self.keep_after_drop = max_backlog, keep_after_drop
+        self.dropped = 0  # samples dropped by the step thread: it was too far behind
+        self._pushed_clock = SensorClock()  # the times of the samples actually pushed
         self.realtime = realtime
         self.record = record
         self.pushed = pushed
@@ -213,6 +231,9 @@ class Stepper:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
+            n_items = sum(isinstance(item, Item) for item in batch)
+            if n_items > self.max_backlog:
+                batch = self._drop_oldest(batch, n_items - self.keep_after_drop)
             newest = max((i for i, item in enumerate(batch) if isinstance(item, Item)),
                          default=-1)
             for i, item in enumerate(batch):
@@ -220,16 +241,36 @@ class Stepper:
                     return
                 if isinstance(item, int):  # a restart: the loop starts a new stream
                     self._steps = 0
+                    self._pushed_clock.reset()
                     self.realtime.reset_loop()
                     continue
                 self._process(item, step=i == newest)
-            self.processed += sum(isinstance(item, Item) for item in batch)
+            self.processed += n_items
+
+    def _drop_oldest(self, batch: list, n: int) -> list:
+        """``batch`` without its ``n`` oldest samples (restarts and the stop kept)."""
+        kept, dropped = [], 0
+        for item in batch:
+            if isinstance(item, Item) and dropped < n:
+                dropped += 1
+                continue
+            kept.append(item)
+        self.dropped += dropped
+        if self.watch is not None:
+            self.watch.note("step_backlog_dropped", f"{dropped} samples", 0.0)
+        logger.warning("step thread fell %d samples behind: dropped the oldest %d",
+                       dropped + sum(isinstance(i, Item) for i in kept), dropped)
+        return kept
 
     def _process(self, item: Item, step: bool) -> None:
         realtime = self.realtime
+        # The interval from the last sample pushed, by the UDP thread's clock rules: the
+        # sample's own dt (the same clock over the same times), unless samples between
+        # were dropped (then as replay measures it from the recorded times).
+        dt = self._pushed_clock.advance(item.sample_time_s)
         try:
             realtime.command = item.command
-            tick = realtime.push_after(item.values, item.dt, step=step, arrived=item.arrived)
+            tick = realtime.push_after(item.values, dt, step=step, arrived=item.arrived)
             ref = tick.reference
             values = (ref.theta_d.tolist() + ref.dtheta_d.tolist() + ref.K.tolist()
                       + ref.D.tolist() + ref.mu_f.tolist() + ref.sigma_f.tolist())
