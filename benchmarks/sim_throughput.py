@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     from jexo.sim.batch import batch_rollout, device_mesh
     from jexo.sim.plan import stack_conditions
     from jexo.sim.sweep import conditions, design, parse_spec
-    from jexo.sim.types import RolloutConfig
+    from jexo.sim.types import RolloutConfig, window_for
     from jexo.sim.x2_model import put_model
 
     if args.model:
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
             print(f"{impl:>5} unavailable: {err}")
             continue
         config = RolloutConfig(duration_s=args.duration, impl=impl, record=False,
-                               ticks_per_update=args.ticks_per_update)
+                               ticks_per_update=args.ticks_per_update, window=window_for(meta))
         for batch in (int(b) for b in args.batches.split(",")):
             spec = parse_spec(f"clearance=0.06:0.16;step_length=0.2:0.34;k_scale=0.5:1.0;"
                               f"subjects=4;random={batch};duration={args.duration}")

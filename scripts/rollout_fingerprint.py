@@ -5,7 +5,7 @@ loops (a refactor of ``jexo.sim`` must not change a number). The sweep uses the 
 random-weight controller of ``tests/sim_tiny.py`` (quick to compile) and covers the
 transparent and closed loop, a weak and a guided wearer (the adaptation state in the carry).
 
-    PYTHONPATH=$PWD:$PWD/tests python scripts/rollout_fingerprint.py --json out.json
+    PYTHONPATH=$PWD:$PWD/tests python scripts/rollout_fingerprint.py --json out.json --code COMMIT
     python scripts/rollout_fingerprint.py --compare a.json b.json
 """
 
@@ -90,6 +90,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", help="write the fingerprint here")
     parser.add_argument("--spec", default=SPEC)
+    parser.add_argument("--code", help="which code ran (a commit), recorded in the JSON")
     parser.add_argument("--compare", nargs=2, metavar="JSON", help="compare two fingerprints")
     args = parser.parse_args(argv)
     if args.compare:
@@ -98,7 +99,7 @@ def main(argv=None) -> int:
         print("\n".join(diffs) if diffs else
               f"bitwise equal: {len(a['rows'])} rows, {len(a['sha256'])} result arrays")
         return 1 if diffs else 0
-    out = fingerprint(args.spec)
+    out = {"code": args.code, **fingerprint(args.spec)}
     text = json.dumps(out, indent=1, default=float) + "\n"
     if args.json:
         with open(args.json, "w") as f:

@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from jexo.sim.batch import device_mesh
     from jexo.sim.findings import Protocol, markdown, run_protocol
     from jexo.sim.sweep import write_table
-    from jexo.sim.types import RolloutConfig
+    from jexo.sim.types import RolloutConfig, window_for
     from jexo.sim.x2_model import put_model
 
     params, meta = load_artefact(args.model)
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     protocol = Protocol(subjects=args.subjects, duration_s=args.duration,
                         speeds=tuple(float(s) for s in args.speeds.split(",")),
                         strength=args.strength, guidance=args.guidance, seed=args.seed)
-    config = RolloutConfig(duration_s=args.duration, impl=args.impl)
+    config = RolloutConfig(duration_s=args.duration, impl=args.impl, window=window_for(meta))
     mesh = device_mesh() if len(jax.devices()) > 1 else None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,11 +1,12 @@
 """The sharded sweep path, bitwise: 8 XLA host devices in a subprocess.
 
-Like is compared with like: XLA compiles each per-device batch size (and a batch on one device
-without a mesh) to a different program, whose float32 results differ in the last bits, which
-foot contacts amplify to ~5e-3 over 1.5 s. Both runs here give each device one condition: the
-4 conditions padded to the 8 devices of one call, and 2 calls of 2 conditions on a 2-device
-mesh. Equal then means bitwise equal; a sharding bug (order, padding, replication, chunks)
-cannot hide in a tolerance.
+Like is compared with like: XLA compiles each batch shape (a batch of 4 on one device, 8
+over 8 devices, 2 over 2) to a different program, whose float32 results differ in the last
+bits, which foot contacts amplify to ~5e-3 over 1.5 s. Both runs here are the same program
+(4 conditions padded to a chunk over 8 devices) with the conditions in opposite orders, so
+each condition runs on another device, beside other padding. Equal then
+means bitwise equal; a sharding bug (order, padding, placement, gather) cannot hide in a
+tolerance, and the rows must differ from each other (no replication of one condition).
 """
 
 from __future__ import annotations
@@ -27,13 +28,34 @@ CHILD = textwrap.dedent("""
     import numpy as np
     import sim_tiny
     from jexo.sim.batch import device_mesh
+    from jexo.sim.sweep import design, parse_spec, run_rows
+    from jexo.sim.types import RolloutConfig
+    from jexo.sim.x2_model import put_model
     assert len(jax.devices()) == {devices}, jax.devices()
-    padded_rows, padded = sim_tiny.run(mesh=device_mesh())  # 4 conditions, 8 devices
-    chunked_rows, chunked = sim_tiny.run(mesh=device_mesh(jax.devices()[:2]), chunk=2)
-    assert [r["k_scale"] for r in padded_rows] == [r["k_scale"] for r in chunked_rows]
-    np.savez(sys.argv[1], *jax.tree.leaves(padded))
-    np.savez(sys.argv[2], *jax.tree.leaves(chunked))
+    spec = parse_spec(sim_tiny.SPEC)
+    rows = design(spec)
+
+    def run(rows):
+        return run_rows(put_model(), sim_tiny.params(), sim_tiny.controller(), rows, spec,
+                        config=RolloutConfig(duration_s=spec.duration_s),
+                        chunk=sim_tiny.CHUNK, mesh=device_mesh(), progress=False)
+
+    forward_rows, forward = run(rows)
+    backward_rows, backward = run(rows[::-1])
+    design_of = [(r["closed"], r["k_scale"]) for r in forward_rows]
+    assert design_of == [(r["closed"], r["k_scale"]) for r in backward_rows][::-1]
+    np.savez(sys.argv[1], *jax.tree.leaves(forward))
+    np.savez(sys.argv[2], *(x[::-1] for x in jax.tree.leaves(backward)))
 """)
+
+
+
+def sim_tiny_design():
+    from sim_tiny import SPEC
+
+    from jexo.sim.sweep import design, parse_spec
+
+    return design(parse_spec(SPEC))
 
 
 def _load(path):
@@ -51,18 +73,24 @@ def runs(tmp_path_factory):
     tests = str(Path(__file__).parent)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [tests, env.get("PYTHONPATH")]))
     code = CHILD.format(devices=DEVICES)
-    paths = [out / "padded.npz", out / "chunked.npz"]
+    paths = [out / "forward.npz", out / "backward.npz"]
     done = subprocess.run([sys.executable, "-c", code, *map(str, paths)], env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-4000:]
     return [_load(p) for p in paths]
 
 
-def test_padded_and_chunked_sharded_sweeps_agree_bitwise(runs):
-    padded, chunked = runs
-    assert len(padded) == len(chunked) > 20
-    for mine, theirs in zip(padded, chunked, strict=True):
+def test_the_sharded_sweep_gives_each_condition_its_row_bitwise(runs):
+    forward, backward = runs
+    assert len(forward) == len(backward) > 20
+    for mine, theirs in zip(forward, backward, strict=True):
         assert mine.shape[0] == 4  # the padding is dropped
         np.testing.assert_array_equal(mine, theirs)
-    # The conditions differ (transparent, two stiffnesses): a mix-up would show.
-    assert not np.array_equal(padded[0][0], padded[0][3])
+    # The conditions differ (transparent, two stiffnesses), so a mix-up or one condition
+    # replicated would show: the closed-loop rows differ from each other and from the
+    # transparent ones (which are one loop: K_S scales nothing without impedance).
+    closed = [i for i, r in enumerate(sim_tiny_design()) if r["closed"]]
+    for i in range(4):
+        for j in range(i):
+            differ = any(not np.array_equal(x[i], x[j]) for x in forward)
+            assert differ == (i in closed or j in closed), (i, j)

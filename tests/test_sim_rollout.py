@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 from sim_tiny import run
 
-from jexo.names import WINDOW_LENGTH
+from jexo.names import SAMPLE_RATE_HZ, WINDOW_LENGTH
 from jexo.sim.metrics import finalize, init_accumulator
-from jexo.sim.stages import GRID_US
 from jexo.sim.types import RolloutConfig
 
 METRICS = set(finalize(init_accumulator()))
@@ -38,9 +37,9 @@ def test_every_condition_walks_without_falling(sweep):
 def test_transparent_rows_exchange_no_power_and_closed_rows_do(sweep):
     rows, _ = sweep
     config = RolloutConfig(duration_s=1.5)
-    # The first step with a full window: 30 samples of the 100 Hz grid (the first at t = 0).
-    tick_us = config.tick_s * 1e6
-    full_tick = int(np.ceil((WINDOW_LENGTH - 1) * GRID_US / tick_us))
+    # The first step with a full window: 30 points of the 100 Hz grid, the first at the first
+    # tick's sample.
+    full_tick = int(np.ceil((WINDOW_LENGTH - 1) / SAMPLE_RATE_HZ / config.tick_s))
     first_update = int(np.ceil(full_tick / config.ticks_per_update))
     expected_share = 1.0 - first_update * config.ticks_per_update / (
         config.updates * config.ticks_per_update)

@@ -69,14 +69,18 @@ def run(args) -> int:
     from jexo.sim import plots
     from jexo.sim.batch import device_mesh
     from jexo.sim.sweep import SCALARS, parse_spec, run_sweep, write_json, write_table
-    from jexo.sim.types import RolloutConfig
+    from jexo.sim.types import RolloutConfig, window_for
     from jexo.sim.x2_model import put_model
 
     spec = parse_spec(args.grid)
-    params, meta = load_artefact(args.model)
+    from jexo.sim.distributed import together
+
+    # The artefact's reader (orbax) synchronises the processes with a collective.
+    params, meta = together("read the controller", load_artefact, args.model,
+                            timeout_s=args.join_timeout)
     overrides = {} if args.samples is None else {"n_samples": args.samples}
     step_fn = functools.partial(step, config=step_config(meta, **overrides))
-    config = RolloutConfig(duration_s=spec.duration_s, impl=args.impl)
+    config = RolloutConfig(duration_s=spec.duration_s, impl=args.impl, window=window_for(meta))
     mesh = device_mesh() if jax.device_count() > 1 else None
     where = (f"{jax.process_count()} processes x {jax.local_device_count()}"
              if distributed else f"{jax.device_count()}")

@@ -19,6 +19,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mujoco import mjx
 
+from jexo.sim.distributed import together
 from jexo.sim.rollout import rollout
 from jexo.sim.types import Condition, Result, RolloutConfig, StepFn
 
@@ -78,7 +79,8 @@ def sharded_rollout(model: mjx.Model, params, local_conds: Condition, *, batch: 
     result = _batched(model, params, conds, step_fn=step_fn, config=config)
     if jax.process_count() == 1:
         return jax.tree.map(np.asarray, result)
-    return multihost_utils.process_allgather(result, tiled=True)
+    jax.block_until_ready(result)
+    return together("gather the rollouts", multihost_utils.process_allgather, result, True)
 
 
 def batch_rollout(model: mjx.Model, params, conds: Condition, *, step_fn: StepFn,

@@ -13,6 +13,9 @@ writes the table.
 from __future__ import annotations
 
 import os
+import socket
+import sys
+import time
 
 from jexo.errors import DistributedError
 
@@ -38,6 +41,12 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     if process_id is not None and not 0 <= process_id < num_processes:
         raise DistributedError(f"--process-id {process_id} is not in 0..{num_processes - 1}")
     where = coordinator or _detected_coordinator()
+    if coordinator is not None and process_id != 0:
+        _wait_for_coordinator(coordinator, timeout_s, f"process {process_id} of {num_processes}")
+    elif coordinator is not None:
+        print(f"[process 0/{num_processes}] coordinator at {coordinator}: waiting up to "
+              f"{timeout_s} s for {num_processes - 1} more process(es)", file=sys.stderr,
+              flush=True)
     try:
         jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
                                    process_id=process_id, initialization_timeout=timeout_s)
@@ -48,6 +57,77 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
             f"{timeout_s} s: is process 0 running there, and do all processes agree on the "
             f"address and the process count? ({type(err).__name__}: "
             f"{str(err).splitlines()[0] if str(err) else ''})") from err
+
+
+def _wait_for_coordinator(address: str, timeout_s: float, who: str) -> None:
+    """Raise DistributedError unless ``HOST:PORT`` accepts a TCP connection within timeout_s.
+
+    jax's own client aborts the whole process (a fatal log, no exception) when the
+    coordinator never answers; this check fails first, with a message that names it.
+    """
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise DistributedError(f"--coordinator {address!r} is not HOST:PORT")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, int(port)), timeout=1.0):
+                return
+        except OSError as err:
+            if time.monotonic() >= deadline:
+                raise DistributedError(
+                    f"{who} could not join the distributed run at coordinator {address} "
+                    f"within {timeout_s} s: nothing answers there ({err.strerror or err}); is "
+                    "process 0 running there, and do all processes agree on the address?"
+                ) from None
+            time.sleep(0.5)
+
+
+def barrier(name: str, timeout_s: int = JOIN_TIMEOUT_S) -> None:
+    """Wait until every process reaches ``name`` (no-op in a single process).
+
+    The coordinator's barrier, not a collective: JAX's CPU collectives (gloo) give the
+    processes 30 s to meet at a collective's first use, and processes compile and roll out
+    at their own pace, so each gather is preceded by one of these (:func:`together`).
+    """
+    import jax
+
+    if jax.process_count() == 1:
+        return
+    from jax._src import distributed as jax_distributed  # the client of initialize()
+
+    global _barriers
+    _barriers += 1
+    jax_distributed.global_state.client.wait_at_barrier(f"jexo:{name}:{_barriers}",
+                                                        timeout_in_ms=timeout_s * 1000)
+
+
+_barriers = 0
+GLOO_MEETING_S = 30  # how long gloo waits for every process at a collective's first use
+
+
+def together(name: str, fn, *args, attempts: int = 3, timeout_s: int = JOIN_TIMEOUT_S):
+    """``fn(*args)`` where it holds a cross-process collective: every process first meets at
+    a :func:`barrier`, and a collective that gloo gave up on (its processes arrived more than
+    :data:`GLOO_MEETING_S` apart: one was still compiling it) runs again, now compiled.
+
+    The same on every process; a single process just calls ``fn``.
+    """
+    import jax
+
+    if jax.process_count() == 1:
+        return fn(*args)
+    for attempt in range(attempts):
+        barrier(f"{name} ({attempt})", timeout_s)
+        try:
+            return fn(*args)
+        except Exception as err:  # XlaRuntimeError, or wrapped (CheckpointError)
+            if "gloo" not in str(err).lower() or attempt + 1 == attempts:
+                raise
+            print(f"[process {jax.process_index()}/{jax.process_count()}] {name}: the "
+                  f"processes did not meet within {GLOO_MEETING_S} s; again", file=sys.stderr,
+                  flush=True)
+    raise AssertionError("unreachable")
 
 
 def _detected_coordinator() -> str:

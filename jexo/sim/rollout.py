@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from jexo import names
+from jexo.data.window import WindowState
 from jexo.propagate.step import Reference
 from jexo.sim import metrics, stages
 from jexo.sim.human import Adaptation, init_adaptation
@@ -41,7 +42,7 @@ class LoopState(NamedTuple):
     """The scan's carry: everything that lives from one tick to the next."""
 
     data: mjx.Data  # the MJX state (X2, wearer, harness)
-    window: stages.ShiftWindow  # the controller's 100 Hz window
+    window: WindowState  # the controller's 100 Hz window (jexo.data.window)
     reference: Reference  # the controller's last Reference (with the fallback applied)
     fallback: jax.Array  # () bool: the last Reference fell back to transparency
     acc: metrics.Accumulator
@@ -86,9 +87,8 @@ def rollout(model: mjx.Model, params, cond: Condition, *, step_fn: StepFn,
                                        sensors.foot_load, cfg)
         harness = stages.harness_forces(d, lay, cond.plan, t, own_t, cond.total_mass, cfg)
         d = stages.physics(m, d, lay, motor, wearer, harness, cfg.substeps)
-        sample = stages.window_sample(d, lay, tau_int)
         foot_load = stages.read_sensors(d, lay).foot_load
-        window = stages.push_window(s.window, sample, s.tick, tick_us)
+        window = stages.push_window(s.window, stages.raw_sample(d, lay, tau_int), cfg)
         engaged = jnp.any(ref.K + ref.D > 0)
         acc = stages.tick_metrics(s.acc, t=t, q=q, dq=dq, wearer=wearer, ref=ref,
                                   tau_int=tau_int, engaged=engaged, fallback=s.fallback,
@@ -103,7 +103,8 @@ def rollout(model: mjx.Model, params, cond: Condition, *, step_fn: StepFn,
         command, closed, index = inputs
         ref, fallback = stages.reference(step_fn, params, s.window, command, closed,
                                          jax.random.fold_in(key, index),
-                                         stages.read_sensors(s.data, lay), cond.gain_scale)
+                                         stages.read_sensors(s.data, lay), cond.gain_scale,
+                                         cfg.window)
         s = s._replace(reference=ref, fallback=fallback)
         s, ticks = jax.lax.scan(tick, s, None, length=cfg.ticks_per_update)
         if not cfg.record:
@@ -113,7 +114,7 @@ def rollout(model: mjx.Model, params, cond: Condition, *, step_fn: StepFn,
     zeros4 = jnp.zeros(4, dtype)
     zeros12 = jnp.zeros(len(names.FEATURES), dtype)
     start = LoopState(
-        data=d, window=stages.init_window(dtype),
+        data=d, window=stages.init_window(cond.body, cfg, dtype),
         reference=Reference(zeros12, zeros12, d.qpos[lay.joint_qpos], zeros4, zeros4, zeros4),
         fallback=jnp.zeros((), bool), acc=metrics.init_accumulator(dtype),
         tick=jnp.zeros((), jnp.int32), wearer=init_adaptation(dtype))

@@ -7,7 +7,7 @@ Every tick (3 ms, the X2's 333 Hz), in this order::
     wearer_torques     the wearer's hips, knees (toward their intent) and ankles
     harness_forces     body-weight support, trolley and vest on the root
     physics            the torques as controls, 3 x 1 ms MJX substeps
-    window_sample      the new sensor sample in CHANNELS order -> push_window (100 Hz)
+    raw_sample         the new sensor sample (RAW_COLUMNS) -> push_window (jexo.data.window)
     tick_metrics       the metric accumulators of jexo.sim.metrics
     wearer_learns      a guided wearer's intent adapts (jexo.sim.human.adapt)
 
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from jexo import names
-from jexo.data.channels import compute_channels
+from jexo.data import window
 from jexo.propagate.impedance import impedance_torque
 from jexo.propagate.step import Reference
 from jexo.sim import metrics
@@ -33,7 +33,6 @@ from jexo.sim.human import adapt, adapted_intent, ankle_torque, harness_force, w
 from jexo.sim.types import PLAN_RATE_HZ, Plan, RolloutConfig, StepFn
 from jexo.x2_constants import COULOMB_FRICTION_NM, VISCOUS_FRICTION_NMS_RAD
 
-GRID_US = 10_000  # the window's 100 Hz grid, microseconds
 COULOMB_SMOOTHING_RAD_S = 0.05  # tanh width of CORC-style Coulomb friction compensation
 
 
@@ -71,17 +70,18 @@ def read_sensors(d: mjx.Data, lay) -> Sensors:
     return Sensors(s[lay.sensor_angle], s[lay.sensor_velocity], s[lay.sensor_foot_load])
 
 
-def window_sample(d: mjx.Data, lay, tau_int) -> jax.Array:
-    """One sensor sample in CHANNELS order (15,): what the controller's window holds."""
+def raw_sample(d: mjx.Data, lay, tau_int) -> jax.Array:
+    """The sample the X2 logs and the window ingests, :data:`jexo.names.RAW_COLUMNS` order
+    (15,): encoders, velocities, trunk pitch (IMU), interaction torques, foot plates."""
     s = d.sensordata
     quat = s[lay.sensor_imu_quat]
-    trunk = 2.0 * jnp.arctan2(quat[2], quat[0])  # pitch about +y: forward lean positive
-    columns = {j: s[a] for j, a in zip(names.JOINTS, lay.sensor_angle, strict=True)}
+    columns = {"trunk": 2.0 * jnp.arctan2(quat[2], quat[0])}  # pitch about +y: forward lean +
+    columns |= {j: s[a] for j, a in zip(names.JOINTS, lay.sensor_angle, strict=True)}
     columns |= {j: s[a] for j, a in zip(names.JOINT_VELOCITIES, lay.sensor_velocity,
                                          strict=True)}
     columns |= dict(zip(names.INTERACTION_TORQUES, tau_int, strict=True))
-    columns["trunk"] = trunk
-    return compute_channels(columns)
+    columns |= {f: s[a] for f, a in zip(names.FOOT_LOADS, lay.sensor_foot_load, strict=True)}
+    return jnp.stack([columns[c] for c in names.RAW_COLUMNS])
 
 
 # -- the exoskeleton ----------------------------------------------------------------------
@@ -185,35 +185,21 @@ def physics(m: mjx.Model, d: mjx.Data, lay, motor, wearer: WearerTorques, harnes
 
 # -- the controller's window --------------------------------------------------------------
 
-class ShiftWindow(NamedTuple):
-    """The 100 Hz window the controller reads: the last 30 grid points, oldest first."""
-
-    values: jax.Array  # (WINDOW_LENGTH, 15)
-    filled: jax.Array  # () int32: grid points pushed so far
-    prev: jax.Array  # (15,) the previous tick's sample (the interpolation's left end)
+def init_window(body, cfg: RolloutConfig, dtype) -> window.WindowState:
+    """The controller's empty 100 Hz window (:mod:`jexo.data.window`, as training and serving
+    build it), its foot-position channels with the wearer's thigh and shank (the X2's fitting)."""
+    return window.init(cfg.window, dtype, segment_lengths=segment_lengths(body))
 
 
-def init_window(dtype) -> ShiftWindow:
-    n_ch = len(names.CHANNELS)
-    return ShiftWindow(jnp.zeros((names.WINDOW_LENGTH, n_ch), dtype), jnp.zeros((), jnp.int32),
-                       jnp.zeros(n_ch, dtype))
+def segment_lengths(body) -> jax.Array:
+    """(thigh, shank) [m] of a condition's body leaves (knee and ankle below hip and knee)."""
+    return jnp.stack([-body["shank_pos_z"], -body["foot_pos_z"]])
 
 
-def push_window(window: ShiftWindow, sample, tick_i, tick_us: int) -> ShiftWindow:
-    """Push the 100 Hz grid point that fell inside tick ``tick_i``, interpolated linearly
-    between the previous tick's sample and this one (the grid starts at t = 0)."""
-    now_us, before_us = (tick_i + 1) * tick_us, tick_i * tick_us
-    prev = jnp.where(tick_i == 0, sample, window.prev)  # no sample before the first tick
-    grid_us = window.filled * GRID_US
-    due = grid_us <= now_us
-    w = ((grid_us - before_us) / tick_us).astype(sample.dtype)
-    point = prev + jnp.clip(w, 0.0, 1.0) * (sample - prev)
-    values = jnp.where(due, jnp.concatenate([window.values[1:], point[None]]), window.values)
-    return ShiftWindow(values, window.filled + due.astype(window.filled.dtype), sample)
-
-
-def window_full(window: ShiftWindow):
-    return window.filled >= window.values.shape[0]
+def push_window(state: window.WindowState, raw, cfg: RolloutConfig) -> window.WindowState:
+    """This tick's raw sample into the window (:func:`jexo.data.window.push`: validated,
+    interpolated onto the 100 Hz grid, a gap not bridged), one tick after the last."""
+    return window.push(state, cfg.tick_s, raw, cfg.window)[0]
 
 
 # -- metrics ------------------------------------------------------------------------------
@@ -232,17 +218,18 @@ def tick_metrics(acc: metrics.Accumulator, *, t, q, dq, wearer: WearerTorques, r
 
 # -- the controller -----------------------------------------------------------------------
 
-def reference(step_fn: StepFn, params, window: ShiftWindow, command, closed, key,
-              sensors: Sensors, gain_scale) -> tuple[Reference, jax.Array]:
+def reference(step_fn: StepFn, params, state: window.WindowState, command, closed, key,
+              sensors: Sensors, gain_scale, window_cfg: window.WindowConfig
+              ) -> tuple[Reference, jax.Array]:
     """The controller's Reference for the next update and whether it fell back.
 
-    Before the window is full, and whenever the Reference is not finite, the exo is
-    transparent (K = D = 0, theta_d = the joints' angles), as the real-time loop does; the
-    latter counts as a fallback. ``closed`` 0 keeps it transparent by design;
-    ``gain_scale`` (2, 4) multiplies K and D.
+    Before the window is full (also after a restart: a gap of rejected samples), and whenever
+    the Reference is not finite, the exo is transparent (K = D = 0, theta_d = the joints'
+    angles), as the real-time loop does; the latter counts as a fallback. ``closed`` 0 keeps
+    it transparent by design; ``gain_scale`` (2, 4) multiplies K and D.
     """
-    raw = step_fn(params, window.values, command, key)
-    ready = window_full(window)
+    raw = step_fn(params, window.fem_window(state, window_cfg), command, key)
+    ready = window.is_full(state)
     ok = ready & jnp.all(jnp.asarray([jnp.all(jnp.isfinite(x)) for x in raw]))
     on = (closed > 0) & ok
     ref = raw._replace(

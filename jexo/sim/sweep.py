@@ -303,7 +303,10 @@ def _agreed_max(value: int) -> int:
         return value
     from jax.experimental import multihost_utils
 
-    return int(np.max(multihost_utils.process_allgather(np.int32(value))))
+    from jexo.sim.distributed import together
+
+    return int(np.max(together("agree on the plan length", multihost_utils.process_allgather,
+                               np.int32(value))))
 
 
 class _Progress:

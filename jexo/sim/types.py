@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 
+from jexo.data.window import DEFAULT_WINDOW_CONFIG, WindowConfig, config_for_channels
 from jexo.propagate.command import CommandArrays
 from jexo.propagate.impedance import SafetyLimits
 from jexo.propagate.step import Reference
@@ -24,7 +25,7 @@ PLAN_RATE_HZ = 100.0  # rate of the plan arrays
 
 StepFn = Callable[..., Reference]
 """The controller step the loop calls every update:
-``(params, window (30, 15), CommandArrays, key) -> Reference``
+``(params, window (30, C), CommandArrays, key) -> Reference``
 (:func:`jexo.propagate.step.step` with its config bound)."""
 
 
@@ -43,6 +44,9 @@ class RolloutConfig:
     treadmill_cadence: bool = True  # a guided wearer's cadence follows their step length
     record: bool = True  # keep per-update traces (for plots); metrics are always kept
     timestep_s: float = 0.001  # must equal x2.xml's option timestep
+    # The controller's window (grid, gap bound, channels and stride memory: the artefact's,
+    # window_for(meta)); its segment lengths are each wearer's.
+    window: WindowConfig = DEFAULT_WINDOW_CONFIG
 
     @property
     def tick_s(self) -> float:
@@ -55,6 +59,12 @@ class RolloutConfig:
     @property
     def updates(self) -> int:
         return int(round(self.duration_s / (self.tick_s * self.ticks_per_update)))
+
+
+def window_for(meta) -> WindowConfig:
+    """The window a controller artefact reads (its ``meta.channels``: the window's channels
+    and the stride memory, :func:`jexo.data.window.config_for_channels`)."""
+    return config_for_channels(meta.channels)
 
 
 class Plan(NamedTuple):
