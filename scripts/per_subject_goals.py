@@ -112,7 +112,7 @@ def main() -> int:
         parser.error("--model and --data are needed (or --merge)")
     params, meta = load_artefact(args.model, channels=None)
     step_cfg = StepConfig(fem=meta.fem, cpm=meta.cpm)
-    pipeline = PipelineConfig(channels=tuple(meta.channels))
+    pipeline = PipelineConfig.for_controller(tuple(meta.channels))  # its stride memory or not
     data_dir = Path(args.data)
     side = sidecars(data_dir)
     facts = subjects_from_logs(data_dir)
