@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+MAX_STALLS = 300  # the longest stalls written to soak.json
 
 
 def free_port() -> int:
@@ -493,9 +494,12 @@ def main() -> int:
         "gc": watch["gc"],
         "stalls_total": watch["stalls_total"],
         "stall_thresholds_ms": watch["stall_thresholds_ms"],
-        "stalls": sorted(stalls.values(), key=lambda stall: stall["time_utc"]),
-        "stalls_note": "the server keeps its latest 100; the soak reads /health every 10 s "
-                       "and keeps every one it saw (stalls_total counts all)",
+        "stalls": sorted(sorted(stalls.values(), key=lambda stall: -stall["ms"])[:MAX_STALLS],
+                         key=lambda stall: stall["time_utc"]),
+        "stalls_seen": len(stalls),
+        "stalls_note": f"the server keeps its latest 100; the soak reads /health every 10 s, "
+                       f"keeps every one it saw (stalls_seen) and writes the {MAX_STALLS} "
+                       f"longest (stalls_total counts all)",
         "step_thread": server["step_thread"],
         "per_second": {"step_max_ms": per_second(client["step_ms"], args.rate, np.max),
                        "step_p50_ms": per_second(client["step_ms"], args.rate, np.median),

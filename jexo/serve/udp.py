@@ -99,7 +99,7 @@ class PeerFilter:
 
     def describe(self) -> str:
         if self.host is None:
-            return ("samples accepted from any sender holding the key (keyed protocol)"
+            return ("samples accepted from any sender holding the key"
                     if self.keyed else "samples accepted from loopback senders only")
         port = "any port" if self.port is None else f"port {self.port}"
         return f"samples accepted only from {self.host} ({port})"
