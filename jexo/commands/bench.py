@@ -20,9 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="few repeats, h=32 and N=32,256 only (smoke test)")
     parser.add_argument("--impl", default="kernel,xla,reference",
-                        help="comma list of ensemble impls: kernel, fast (bf16/AMX on a CPU), "
+                        help="comma list of ensemble impls: kernel, fast (bf16 where the CPU "
+                        "has a bf16 instruction), "
                         "xla, pallas (GPU), reference, auto (default: %(default)s; kernel and "
-                        "fast are skipped on a CPU where the C++ kernels cannot build)")
+                        "fast are skipped on a CPU where the C++ kernels cannot build; their "
+                        "code path is the best this CPU runs, printed in the header: "
+                        "JEXO_KERNEL_PATH=amx|avx512_bf16|avx512|avx2|generic|neon forces one)")
     parser.add_argument("--arch", default="paper",
                         help="comma list of controller architectures: paper (72 bi-LSTM FEM "
                         "heads), default (the default preset's conv FEM) (default: %(default)s)")
