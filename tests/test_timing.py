@@ -81,3 +81,14 @@ def test_breakdown_recovers_each_stage_lag():
         for kind in ("hip", "knee"):
             assert band["lag_ms"][stage][kind] == pytest.approx(delay * 1e3, abs=4.0)
     assert "0.10-0.14" not in result["bands"]
+
+
+def test_closed_loop_lag_summary_per_speed_skips_missing_values():
+    rows = [{"speed": 0.14, "lag_hip_ms": v} for v in (10.0, 30.0, None, 20.0)]
+    rows += [{"speed": 0.19, "lag_hip_ms": float("nan"), "lag_own_knee_pct": -3.0}]
+    summary = timing.summarize_closed_loop_lags(rows)
+    assert summary["0.14"]["lag_hip_ms"] == {"median": 20.0, "p10": 12.0, "p90": 28.0, "n": 3}
+    assert "lag_hip_ms" not in summary["0.19"]
+    assert summary["0.19"]["lag_own_knee_pct"]["median"] == -3.0
+    table = timing.closed_loop_lag_markdown(summary)
+    assert "| 0.14 | reference vs joints | +20 [+12, +28] | - | - | - |" in table

@@ -172,3 +172,50 @@ def closed_loop_lags(time, theta_d, q, q_own, q_intent, phase, settle_s: float =
             out[f"lag_{prefix}{kind}_ms"] = float(np.mean([v["lag_s"] for v in values]) * 1e3)
             out[f"lag_{prefix}{kind}_pct"] = float(np.mean([v["lag_pct"] for v in values]))
     return out
+
+
+LAG_PAIRS = {"lag": "reference vs joints", "lag_own": "reference vs own gait",
+             "lag_walked": "joints vs own gait", "lag_intent": "adapted intent vs own gait"}
+
+
+def summarize_closed_loop_lags(rows: list[dict]) -> dict:
+    """Per speed, each :func:`closed_loop_lags` column of sweep rows as ``{median, p10, p90,
+    n}`` over the rows that hold it (NaN / None left out)."""
+    out = {}
+    for speed in sorted({r["speed"] for r in rows}):
+        group = [r for r in rows if r["speed"] == speed]
+        entry = {}
+        for pair in LAG_PAIRS:
+            for kind in ("hip", "knee"):
+                for unit in ("ms", "pct"):
+                    key = f"{pair}_{kind}_{unit}"
+                    values = np.array([np.nan if r.get(key) is None else r[key]
+                                       for r in group], np.float64)
+                    values = values[np.isfinite(values)]
+                    if values.size:
+                        entry[key] = {"median": float(np.median(values)),
+                                      "p10": float(np.percentile(values, 10)),
+                                      "p90": float(np.percentile(values, 90)),
+                                      "n": int(values.size)}
+        out[f"{speed:g}"] = entry
+    return out
+
+
+def closed_loop_lag_markdown(summary: dict) -> list[str]:
+    """:func:`summarize_closed_loop_lags` as a markdown table (median [p10, p90] ms, and %)."""
+    lines = ["", "Closed-loop timing (median over conditions [10-90 %]; > 0: behind)", "",
+             "| speed [m/s] | pair | hip ms | knee ms | hip % | knee % |",
+             "|---|---|---|---|---|---|"]
+    for speed, entry in summary.items():
+        for pair, label in LAG_PAIRS.items():
+            cells = []
+            for kind, unit in (("hip", "ms"), ("knee", "ms"), ("hip", "pct"), ("knee", "pct")):
+                v = entry.get(f"{pair}_{kind}_{unit}")
+                if v is None:
+                    cells.append("-")
+                elif unit == "ms":
+                    cells.append(f"{v['median']:+.0f} [{v['p10']:+.0f}, {v['p90']:+.0f}]")
+                else:
+                    cells.append(f"{v['median']:+.1f}")
+            lines.append(f"| {speed} | {label} | " + " | ".join(cells) + " |")
+    return lines

@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 
+from jexo.evaluate import timing
 from jexo.sim.sweep import FACTORS, SweepSpec, run_rows
 
 # feature: (low, high) operator-set values (both legs), metrics that should rise, claim.
@@ -133,6 +134,7 @@ def summarize(rows: list[dict], protocol: Protocol) -> dict:
     return {
         "protocol": dataclasses.asdict(protocol),
         "findings": findings, "power_w": power, "tracking": tracking,
+        "closed_loop_lag": timing.summarize_closed_loop_lags(rows),
         "falls": int(sum(bool(r["fell"]) or bool(r["unstable"]) for r in rows)),
         "fallback_share_max": float(max(r["fallback_share"] for r in rows)),
         "conditions": len(rows)}
@@ -198,4 +200,6 @@ def markdown(summary: dict) -> list[str]:
                      f"{t['intended_median']:.3f} | {t['abs_error_median']:.3f} / "
                      f"{t['abs_error_p90']:.3f} | {t['follow_error_median']:.3f} | "
                      f"{t['moved_median']:.2f} |")
+    if summary.get("closed_loop_lag"):
+        lines += timing.closed_loop_lag_markdown(summary["closed_loop_lag"])
     return lines
