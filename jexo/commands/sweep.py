@@ -73,11 +73,12 @@ def run(args) -> int:
     from jexo.sim.x2_model import put_model
 
     spec = parse_spec(args.grid)
-    from jexo.sim.distributed import together
+    if distributed:
+        from jexo.sim.distributed import read_artefact
 
-    # The artefact's reader (orbax) synchronises the processes with a collective.
-    params, meta = together("read the controller", load_artefact, args.model,
-                            timeout_s=args.join_timeout)
+        params, meta = read_artefact(args.model)
+    else:
+        params, meta = load_artefact(args.model)
     overrides = {} if args.samples is None else {"n_samples": args.samples}
     step_fn = functools.partial(step, config=step_config(meta, **overrides))
     config = RolloutConfig(duration_s=spec.duration_s, impl=args.impl, window=window_for(meta))

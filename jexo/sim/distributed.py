@@ -83,6 +83,40 @@ def _wait_for_coordinator(address: str, timeout_s: float, who: str) -> None:
             time.sleep(0.5)
 
 
+_READ_ALONE = """
+import pickle, sys
+import jax, numpy as np
+from jexo.errors import JexoError
+from jexo.models.artefact import load_artefact
+try:
+    params, meta = load_artefact(sys.argv[1])
+except JexoError as err:
+    sys.exit(str(err))
+sys.stdout.buffer.write(pickle.dumps((jax.tree.map(np.asarray, params), meta)))
+"""
+
+
+def read_artefact(run_dir: str):
+    """``load_artefact(run_dir)`` for a process of a distributed run, as numpy.
+
+    The artefact's reader (orbax) treats a multi-process run as one checkpoint sharded over
+    every process and refuses a controller saved by one process ("topology mismatch"); every
+    process reads its own copy in a single-process Python (a second or two) instead.
+    """
+    import pickle
+    import subprocess
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, "-c", _READ_ALONE, str(run_dir)], env=env,
+                          capture_output=True)
+    if done.returncode:
+        message = done.stderr.decode(errors="replace").strip().splitlines()
+        from jexo.errors import CheckpointError
+
+        raise CheckpointError(message[-1] if message else f"cannot read {run_dir}")
+    return pickle.loads(done.stdout)  # noqa: S301 - our own child's output
+
+
 def barrier(name: str, timeout_s: int = JOIN_TIMEOUT_S) -> None:
     """Wait until every process reaches ``name`` (no-op in a single process).
 
