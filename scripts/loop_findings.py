@@ -44,6 +44,8 @@ def main(argv=None) -> int:
         else (argv, [])
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--propagation", default="terrain", choices=("terrain", "gaussian"))
+    parser.add_argument("--lookahead-s", type=float, default=None,
+                        help="the step's look-ahead [s] (default: the step's own, 17.5 ms)")
     parser.add_argument("--annotate", metavar="DIR",
                         help="only add the timing to an existing sim_findings output DIR")
     args = parser.parse_args(own)
@@ -58,8 +60,9 @@ def main(argv=None) -> int:
 
     start_machine = machine()
     original = controller.step_config
-    controller.step_config = lambda meta, **config: original(
-        meta, **{"propagation": args.propagation, **config})
+    options = {"propagation": args.propagation} | (
+        {} if args.lookahead_s is None else {"lookahead_s": args.lookahead_s})
+    controller.step_config = lambda meta, **config: original(meta, **{**options, **config})
     try:
         code = sim_findings.main(rest)
     finally:
