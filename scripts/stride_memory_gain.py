@@ -108,7 +108,7 @@ def memory_alone(data) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="benchmarks/stride_memory.json")
+    parser.add_argument("--out", default="benchmarks/stride_memory_gain.json")
     parser.add_argument("--work", default="/tmp/jexo_stride_memory")
     parser.add_argument("--preset", default="tiny")
     parser.add_argument("--train-subjects", type=int, default=8)

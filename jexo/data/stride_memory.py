@@ -10,22 +10,21 @@ computed one raw sample at a time by :func:`push`. The window module
 so training windows, the real-time loop (``serve_step``), ``jexo replay`` and the simulation
 hold the same memory; the memory at a window's last sample uses no later sample.
 
-Heel strikes, causally: the streams carry foot loads only (never a lab's marked events), so
-a strike is the foot load rising through ``contact_on`` of its range after having fallen
-below ``contact_off`` (the thresholds and hysteresis of
+Heel strikes, causally: the streams carry foot loads only (never a lab's marked events), so a
+strike is the foot load rising through ``contact_on`` of its range after having fallen below
+``contact_off`` (the thresholds and hysteresis of
 :func:`jexo.data.events.heel_strikes_from_load`), the range being the running minimum and
-maximum of that foot's load since the stream began (the offline detector uses the whole
-trial's 2nd and 98th percentiles, which a stream cannot know: ``scripts/stride_memory_agreement.py``
-measures the difference), once that range spans at least :data:`MIN_SPAN_OF_PEAK` of the
-largest load (not in the standing noise before the first steps; a plate whose offset is over
-3x its load range gives no strides). A rise counts as a strike only where the range was known
-before it: a foot that begins unloaded shows its range with its first rise, which starts no
-stride (it could be a weight shift from standing), so its memory starts one stride later than
-the offline labels' first stride. The strike time is interpolated between the two
-samples, as offline. A strike sooner than ``min_stride_s`` after the last one is ignored; a
-stride longer than ``max_stride_s`` is a pause and gives no memory. Clearance is the highest
-sample of the path (with the strike points): the labels take the highest of 101 points
-interpolated on the same path, at most a few 1e-5 m lower.
+maximum of that foot's load since the stream began (the offline detector uses the whole trial's
+2nd and 98th percentiles, which a stream cannot know), once that range spans at least
+:data:`MIN_SPAN_OF_PEAK` of the largest load (not in the standing noise before the first steps;
+a plate whose offset is over 3x its load range gives no strides). A rise counts as a strike
+only where the range was known before it: a foot that begins unloaded shows its range with its
+first rise, which starts no stride (it could be a weight shift from standing), so its memory
+starts one stride later than the offline labels' first stride. The strike time is interpolated
+between the two samples, as offline. A strike sooner than ``min_stride_s`` after the last one
+is ignored; a stride longer than ``max_stride_s`` is a pause and gives no memory. Clearance is
+the highest sample of the path (with the strike points): the labels take the highest of 101
+points interpolated on the same path, at most a few 1e-5 m lower.
 
 "No stride yet": before a leg's first completed stride its memory is ``valid = 0`` and the
 four features 0 (:func:`channels`), a defined input the FEM is trained on (the first strides
