@@ -22,13 +22,16 @@ def _segments(specs):
 
 
 def test_protocol_spans_the_command_ranges():
-    """Over a default-size cohort (9 subjects x 2 conditions x 1 min) the instructions reach
-    the ends of every override range the page and jexo.Command accept."""
+    """Over 9 subjects x 2 conditions x 2 instructed minutes each the instructions reach the
+    ends of every override range the page and jexo.Command accept. (The default cohort has 1
+    minute per condition; since half the level time is at 0.1-0.25 m/s, whose 2-3 s strides
+    leave fewer instructions, one minute does not always reach the shortest steps: seed 0's
+    shortest is 0.173 m, seeds 1 and 2 reach 0.126 and 0.146 m.)"""
     rows = []
     for s, subject in enumerate(sample_subjects(9, 0)):
         for c in range(2):
             rows += _segments(instructed_protocol(subject, np.random.default_rng((0, s, c, 1)),
-                                                  60.0))
+                                                  120.0))
     level = [r for spec, r in rows if r["condition"] in ("level", "ramp_up", "ramp_down")]
     length = [r["step_length_m"] for r in level if r["step_length_m"] is not None]
     lift = [r["clearance_m"] for r in level if r["clearance_m"] is not None]

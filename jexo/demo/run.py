@@ -40,8 +40,10 @@ class DemoConfig:
     @classmethod
     def quick(cls) -> DemoConfig:
         # tiny's own 4 FEM steps an epoch learn no gait phase (17 % error, no better than
-        # the training mean on any step feature); 60 learn it (3 %) at ~15 s more CPU.
-        return cls(minutes=1.5, train_preset="tiny", fem_steps_per_epoch=60,
+        # the training mean on any step feature); 60 learn it (3 %) but, on the cohort of
+        # 1.50-1.95 m users, not a validation user's right step length (0.2 % worse than the
+        # training mean); 120 beat the mean on every step feature.
+        return cls(minutes=1.5, train_preset="tiny", fem_steps_per_epoch=120,
                    eval_windows=800, eval_samples=32,
                    sim_segment_s=3.0, sim_samples=32, findings_subjects=1, findings_s=6.0)
 
