@@ -4,9 +4,8 @@ The exoskeleton here plays back a known reference (the same subject's gait from 
 generator with a higher clearance, in step with their own gait), at the X2's full stiffness,
 so what the test sees is the wearer, not a trained controller's quality: the more guidance,
 the closer the realized clearance comes to the reference's; a weaker wearer is moved by
-the same impedance only where it can carry the leg (the weak leg sags and drags; the
-numbers are in the simulation issue's closing note); today's wearer (strength 1, guidance 0)
-is moved only part of the way.
+the same impedance only where it can carry the leg (the weak leg sags and drags); the
+unguided wearer (strength 1, guidance 0) is moved only part of the way.
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ the hip ROM (~+20 deg) and the knee ROM (~+40 deg). Here every subject walks eve
 at both speeds as a guided wearer (strength and guidance set by the caller; the paper's
 users: healthy, following the exo: 1 and 1), in one batch of closed loops; a finding holds
 for a subject at a speed when the metric is larger at the high setting than at the low one.
-The knee's response to step length is reported, not asserted (see the closing note of the
-simulation issue: slow walking with longer steps does not need more knee ROM).
+The knee's response to step length is reported, not asserted: slow walking with longer steps
+does not need more knee ROM (at 0.1-0.25 m/s the generator's gait, and the controller's
+reference open loop, take a longer step with 3 deg less knee ROM: docs/timing/open_loop.json).
 """
 
 from __future__ import annotations
@@ -170,7 +171,7 @@ def _nanpercentile(x, q) -> float:
 
 
 def markdown(summary: dict) -> list[str]:
-    """The findings table, power and tracking as markdown lines (closing note, report)."""
+    """The findings table, power and tracking as markdown lines (findings.md, the report)."""
     p = summary["protocol"]
     lines = [f"Guided wearer (strength {p['strength']:g}, guidance {p['guidance']:g}), "
              f"{p['subjects']} virtual subjects x speeds {', '.join(map(str, p['speeds']))} "
