@@ -99,3 +99,21 @@ class SteppedClient(Client):
         # (generous: a recompilation on a loaded 2-core machine takes tens of seconds)
         assert self.stepper.wait_idle(timeout_s=120), "the step thread did not catch up"
         return reply
+
+
+def c_client_input(samples) -> str:
+    """Samples as the C client reads them on stdin: time then SENSOR_FIELDS, one per line."""
+    return "".join(" ".join(repr(s[k]) for k in ("time", *SENSOR_FIELDS)) + "\n"
+                   for s in samples)
+
+
+def parse_c_line(line: str) -> dict:
+    """One ``ref name=value ...`` line the C client prints for a reply."""
+    head, *fields = line.split()
+    assert head == "ref"
+    parsed = {}
+    for field in fields:
+        name, value = field.split("=")
+        parsed[name] = ([float(v) for v in value.split(",")] if "," in value
+                        else float(value) if "." in value else int(value))
+    return parsed

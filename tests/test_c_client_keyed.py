@@ -14,7 +14,7 @@ import threading
 from pathlib import Path
 
 import pytest
-from _serve import generated_log, log_samples, small_artefact
+from _serve import c_client_input, generated_log, log_samples, parse_c_line, small_artefact
 
 from jexo.names import STATUS_CODES
 from jexo.serve.protocol import REFERENCE_FORMAT, SENSOR_FIELDS, SENSOR_FORMAT
@@ -83,22 +83,6 @@ def test_the_c_client_refuses_a_bad_key(c_client):
     assert done.returncode == 2 and "64 hex digits" in done.stderr
 
 
-def sample_lines(samples) -> str:
-    return "".join(" ".join(repr(s[k]) for k in ("time", *SENSOR_FIELDS)) + "\n"
-                   for s in samples)
-
-
-def parse_c_line(line: str) -> dict:
-    head, *fields = line.split()
-    assert head == "ref"
-    parsed = {}
-    for field in fields:
-        name, value = field.split("=")
-        parsed[name] = ([float(v) for v in value.split(",")] if "," in value
-                        else float(value) if "." in value else int(value))
-    return parsed
-
-
 def test_the_c_client_tags_its_samples_and_takes_only_replies_that_check_out(c_client):
     """A stand-in server that checks each C datagram with Python's hmac and answers it four
     times: a wrong tag, another stream's id, the previous reply again (an old counter), and
@@ -134,7 +118,7 @@ def test_the_c_client_tags_its_samples_and_takes_only_replies_that_check_out(c_c
     thread = threading.Thread(target=serve, args=(len(samples),))
     thread.start()
     done = subprocess.run([c_client, "127.0.0.1", str(server.getsockname()[1])],
-                          input=sample_lines(samples), text=True, capture_output=True,
+                          input=c_client_input(samples), text=True, capture_output=True,
                           timeout=60, env={**os.environ, "JEXO_SERVE_KEY": KEY.hex()})
     thread.join()
     server.close()
@@ -175,13 +159,13 @@ def test_the_c_clients_keyed_round_trip_with_the_python_server(c_client, realtim
     server.start()
     try:
         done = subprocess.run([c_client, *map(str, server.udp_address), "333"],
-                              input=sample_lines(samples), text=True, capture_output=True,
+                              input=c_client_input(samples), text=True, capture_output=True,
                               timeout=60, env={**os.environ, "JEXO_SERVE_KEY": KEY.hex()})
         assert server.udp.stepper.wait_idle()
         drops = dict(server.metrics.drops)
         # The same client without the key: every sample dropped, none answered.
         unkeyed = subprocess.run([c_client, *map(str, server.udp_address)],
-                                 input=sample_lines(samples[:3]), text=True,
+                                 input=c_client_input(samples[:3]), text=True,
                                  capture_output=True, timeout=60,
                                  env={k: v for k, v in os.environ.items()
                                       if k != "JEXO_SERVE_KEY"})

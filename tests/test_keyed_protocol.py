@@ -177,12 +177,12 @@ def reply_fields(reply):
             reply.K, reply.D, reply.mu_f, reply.sigma_f)
 
 
-def stream_through(server, samples, attack=None):
+def stream_through(server, samples, attack=None, key=KEY):
     """A keyed stream, each exchange waiting for the step thread (deterministic replies);
-    ``attack(n, datagram)`` runs after the n-th exchange with its datagram."""
+    ``attack(n, datagram, client)`` runs after the n-th exchange with its datagram."""
     replies = []
     stepper = server.udp.stepper
-    with Client(server.udp_address, timeout_s=5, key=KEY) as client:
+    with Client(server.udp_address, timeout_s=5, key=key) as client:
         for n, s in enumerate(samples):
             datagram = client.pack(s)
             client.send_raw(datagram)
@@ -395,20 +395,15 @@ def _netns_child(run_dir: str, out: str) -> None:
                          "--attacker", f"{server.udp_address[0]}:{server.udp_address[1]}",
                          out + ".attacker"], env=os.environ, stdin=subprocess.PIPE)
                     time.sleep(0.5)  # the attacker is sending
-                replies = []
+
+                def forward(n, datagram, client, attacker=attacker):
+                    if attacker is not None:
+                        attacker.stdin.write(datagram)
+                        attacker.stdin.flush()
+
+                replies = [[list(x) if isinstance(x, tuple) else x for x in fields]
+                           for fields in stream_through(server, stream, forward, key=key)]
                 stepper = server.udp.stepper
-                with Client(server.udp_address, timeout_s=5, key=key) as client:
-                    for n, s in enumerate(stream):
-                        datagram = client.pack(s)
-                        client.send_raw(datagram)
-                        while (reply := client.receive()).seq_answered != n:
-                            pass
-                        assert stepper.wait_idle()
-                        replies.append([list(x) if isinstance(x, tuple) else x
-                                        for x in reply_fields(reply)])
-                        if attacker is not None:
-                            attacker.stdin.write(datagram)
-                            attacker.stdin.flush()
                 if attacker is not None:
                     attacker.stdin.close()
                     assert attacker.wait(timeout=300) == 0

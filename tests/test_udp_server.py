@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _serve import SteppedClient, generated_log, small_artefact
+from _serve import SteppedClient, c_client_input, generated_log, parse_c_line, small_artefact
 from _serve import log_samples as read_samples
 
 from jexo.cli import main
@@ -109,9 +109,8 @@ def test_c_client_round_trip(server, tmp_path, log_samples):
     subprocess.run([compiler, "-O2", "-Wall", "-Werror", "-o", binary, C_CLIENT], check=True)
     samples = list(log_samples())[:400]  # 1.2 s at 333 Hz: fills the 300 ms window
     samples[350]["knee_l"] = math.nan  # one broken sensor reading
-    lines = "".join(" ".join(repr(s[k]) for k in ("time", *SENSOR_FIELDS)) + "\n"
-                    for s in samples)
-    done = subprocess.run([binary, *map(str, server.udp_address), "333"], input=lines, text=True,
+    done = subprocess.run([binary, *map(str, server.udp_address), "333"],
+                          input=c_client_input(samples), text=True,
                           capture_output=True, timeout=60)
     assert done.returncode == 0, done.stderr
 
@@ -126,7 +125,7 @@ def test_c_client_round_trip(server, tmp_path, log_samples):
                                                      zip(samples, samples[1:], strict=False)]
 
     # C decoded exactly what the server sent (%.17g round-trips a double).
-    replies = [_parse_c_line(line) for line in done.stdout.splitlines()]
+    replies = [parse_c_line(line) for line in done.stdout.splitlines()]
     assert [r["seq"] for r in replies] == list(range(len(samples)))
     for parsed, sent in zip(replies, server.session.published, strict=True):
         assert parsed["status"] == STATUS_CODES[sent.status]
@@ -142,17 +141,6 @@ def test_c_client_round_trip(server, tmp_path, log_samples):
         "window_filling", "ok", "bad_sensor")}
     assert replies[350]["status"] == STATUS_CODES["bad_sensor"]
     assert replies[350]["K"] == [0.0] * 4 and replies[350]["D"] == [0.0] * 4
-
-
-def _parse_c_line(line: str) -> dict:
-    head, *fields = line.split()
-    assert head == "ref"
-    parsed = {}
-    for field in fields:
-        key, value = field.split("=")
-        parsed[key] = ([float(v) for v in value.split(",")] if "," in value
-                       else float(value) if "." in value else int(value))
-    return parsed
 
 
 def test_invalid_datagrams_are_counted_dropped_and_survived(server, log_samples):
