@@ -53,7 +53,8 @@ batch() {
 sim() {
   for impl in ${SIM_IMPLS:-fast xla}; do
     timeout "${SIM_S:-200}" python3 benchmarks/sim_throughput.py --batches 1024,4096 --duration 2 \
-      --repeats 1 --controller-impl "$impl" --json "$OUT/gpu_sim_throughput_$impl.json" 2>&1 \
+      --repeats 1 --controller-impl "$impl" --arch "${SIM_ARCH:-paper}" \
+      --json "$OUT/gpu_sim_throughput_${SIM_ARCH:-paper}_$impl.json" 2>&1 \
       | grep -v -i "warp"
     echo "sim ($impl) rc=$?"
   done

@@ -1,7 +1,7 @@
 """Closed-loop simulation throughput: simulated seconds per wall second vs batch size.
 
-Every condition is one X2 + wearer in MJX with the full controller in the loop (paper-size
-random-weight ensembles unless --model is given: 6 members, 72 FEM bi-LSTMs of 32 units,
+Every condition is one X2 + wearer in MJX with the full controller in the loop (random-weight
+ensembles of --arch unless --model is given; paper: 6 members, 72 FEM bi-LSTMs of 32 units,
 48 CPMs, N = 256 Monte-Carlo samples) stepping every 7 ticks of 3 ms (21 ms, ~48 Hz; the
 paper's ~50 Hz), impedance at 333 Hz, physics at 1 kHz. The batch is sharded over all
 visible devices. Goal (issue 9): >= 2000 simulated s per wall s on one H100.
@@ -33,6 +33,8 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=256, help="MC samples per step")
     parser.add_argument("--ticks-per-update", type=int, default=7)
     parser.add_argument("--model", default=None, help="artefact run dir (default: random)")
+    parser.add_argument("--arch", default="paper", choices=("paper", "default"),
+                        help="architecture of the random controller (jexo.bench.inputs)")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--json", required=True, help="output JSON path")
     args = parser.parse_args(argv)
@@ -51,7 +53,9 @@ def main(argv=None) -> int:
     if args.model:
         params, meta = load_artefact(args.model)
     else:
-        meta = ArtefactMeta()
+        from jexo.bench.inputs import fem_config
+
+        meta = ArtefactMeta(fem=fem_config(args.arch))
         params = init_controller_params(jax.random.key(0), meta.fem, meta.cpm, meta.members)
     from jexo.models import fused
 
@@ -70,6 +74,7 @@ def main(argv=None) -> int:
                "jax": jax.__version__, "python": platform.python_version(),
                "duration_s": args.duration, "ticks_per_update": args.ticks_per_update,
                "n_samples": args.samples, "controller_impl": args.controller_impl,
+               "arch": "artefact" if args.model else args.arch,
                "members": meta.members, "fem_hidden": meta.fem.hidden,
                "records": records}
         with open(args.json, "w") as f:

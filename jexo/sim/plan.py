@@ -72,7 +72,7 @@ def intent_plan(subject, segments: Sequence, seed: int = 0) -> tuple[Body, Plan,
             zs.append(np.interp(mid, gait["time"], gait[f"ankle_z_{side}"])
                       - subject.ankle_height_m)
     # The floor plane is the lowest ground: a descent is lifted onto boxes above it.
-    lift = max(0.0, -float(np.min(zs)))
+    lift = max(0.0, -float(np.min(zs))) if zs else 0.0  # a trial shorter than one step
     plan = plan._replace(harness=plan.harness + np.float32([0.0, lift, 0.0, 0.0]))
     ramps = [s.terrain.incline_deg for s in segments if s.terrain.kind == "ramp"]
     if ramps:  # one slab (the model's boxes cannot step a slope foothold by foothold)
