@@ -27,6 +27,7 @@ from jexo.evaluate.sweep import (
     change_key,
     command_for,
     command_response,
+    enough_strides,
     measure,
     sweep_values,
 )
@@ -75,9 +76,10 @@ def scripted_angles(phase_l, length, lift, a, b):
 
 
 def scripted_walking(lengths=((0.40, 0.42), (0.37, 0.39)), seconds=12.0):
-    time = np.arange(int(round(seconds / DT))) * DT
+    """``seconds``: one duration for all subjects, or one per subject."""
     parts = []
-    for s, _ in enumerate(lengths):
+    for s, duration in enumerate(np.broadcast_to(seconds, len(lengths))):
+        time = np.arange(int(round(duration / DT))) * DT
         phase = np.mod(time / STRIDE_S * 100.0, 100.0)
         parts.append((time, np.stack([phase, np.mod(phase + 50.0, 100.0)], axis=1), s))
     t = np.concatenate([p[0] for p in parts])
@@ -227,6 +229,18 @@ def _toy_dataset():
                    controller=np.zeros(n, np.int32), trial=np.array([r[0] for r in rows],
                                                                     np.int32),
                    subjects=("S01",), trials=("a", "b", "c"))
+
+
+def test_a_subject_without_whole_strides_is_left_out_not_measured_as_nan():
+    # 12 s at a 2 s stride: 5 whole strides a leg; 3 s: one (right landings at 1 and 3 s).
+    walking = scripted_walking(seconds=(12.0, 3.05))
+    kept, left_out = enough_strides(walking)
+    assert kept.subjects == ("S0",) and len(kept) == 240 and set(left_out) == {"S1"}
+    assert left_out["S1"].startswith("1 whole strides in 3.0 s")
+    result = measure(scripted_controller(kept), kept, sweeps=("step_length",))
+    assert np.all(np.isfinite(result["step_length"]["hip_rom_deg"]))
+    with pytest.raises(ValueError, match="too little level walking.*S0.*S1"):
+        enough_strides(scripted_walking(seconds=3.0))
 
 
 def test_level_walking_keeps_slow_level_runs():

@@ -83,14 +83,17 @@ def test_command_response_by_speed_is_the_response_on_each_band_alone(random_con
                                          bands={"paper": (0.125, 0.205), "fast": (0.9, 1.0)},
                                          **options)
     assert "skipped" in by_speed["fast"] and "step_length" not in by_speed["fast"]
-    inside = np.flatnonzero((speed >= 0.125) & (speed < 0.205))
-    alone = command_response(random_controller, data.select(inside), **options)
+    # S02 walks this band for a few seconds only: left out (named), not measured as NaN.
     band = by_speed["paper"]
+    assert set(band["settings"]["left_out"]) == {"S02"}
+    assert band["settings"]["subjects"] == ["S01"]
+    inside = np.flatnonzero((speed >= 0.125) & (speed < 0.205) & (data.subject == 0))
+    alone = command_response(random_controller, data.select(inside), **options)
     assert band["settings"]["windows"] == len(inside)
     assert band["settings"]["speed_band_m_s"] == [0.125, 0.205]
     np.testing.assert_equal(band["step_length"], alone["step_length"])
     table = format_command_response_rows([("all", alone), *by_speed.items()])
-    assert "paper" in table and "not measured" in table
+    assert "paper" in table and "not measured" in table and "left out S02" in table
 
 
 @pytest.fixture(scope="module")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import subprocess
 import sys
@@ -33,10 +34,13 @@ MJX_FLOAT64 = textwrap.dedent("""
     import jax.numpy as jnp
     import numpy as np
     from mujoco import mjx
-    from jexo.sim.x2_model import load_mj_model
+    from jexo.sim.x2_model import load_mj_model, without_terrain
     assert jax.config.jax_enable_x64
     inputs = np.load(sys.argv[1])
     mx = mjx.put_model(load_mj_model())
+    if sys.argv[3] == "without_terrain":  # the level-ground model of jexo.sim.batch
+        mx = without_terrain(mx)
+        assert mjx.make_data(mx).contact.dist.shape == (4,)  # heels and toes on the floor
     dx = mjx.make_data(mx).replace(qpos=jnp.asarray(inputs["qpos0"]))
 
     @jax.jit
@@ -116,12 +120,13 @@ def _c_engine(m, qpos0, ctrl):
     return qpos, contact_steps
 
 
-def _mjx_float64(qpos0, ctrl, tmp_path):
-    """qpos per step of MJX in float64 (a child process with JAX_ENABLE_X64=1)."""
-    inputs, output = tmp_path / "inputs.npz", tmp_path / "qpos.npy"
+def _mjx_float64(qpos0, ctrl, tmp_path, model="full"):
+    """qpos per step of MJX in float64 (a child process with JAX_ENABLE_X64=1); ``model``
+    ``"without_terrain"``: the level-ground model (terrain boxes out of the pairs)."""
+    inputs, output = tmp_path / "inputs.npz", tmp_path / f"qpos_{model}.npy"
     np.savez(inputs, qpos0=qpos0, ctrl=ctrl)
     env = dict(os.environ, JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
-    done = subprocess.run([sys.executable, "-c", MJX_FLOAT64, str(inputs), str(output)],
+    done = subprocess.run([sys.executable, "-c", MJX_FLOAT64, str(inputs), str(output), model],
                           env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-4000:]
     return np.load(output)
@@ -135,8 +140,9 @@ def test_mjx_agrees_with_the_c_engine_over_one_second(tmp_path):
     c_qpos, contact_steps = _c_engine(m, qpos0, ctrl)
     # The tolerance sees a physics difference: 1 % more joint damping moves the joints by
     # far more than it.
-    damped = load_mj_model()
+    damped = copy.copy(load_mj_model())  # the cached model stays as it is for later tests
     damped.dof_damping[:] *= 1.01
+    assert load_mj_model().dof_damping.sum() < damped.dof_damping.sum()
     physics_change = np.abs(_c_engine(damped, qpos0, ctrl)[0] - c_qpos).max()
     assert physics_change > 1e3 * JOINT_TOLERANCE_RAD, physics_change
 
@@ -151,6 +157,34 @@ def test_mjx_agrees_with_the_c_engine_over_one_second(tmp_path):
     print(f"MJX vs C over {SECONDS} s: joints {error:.2e} rad, root {root_error:.2e}")
     assert error < JOINT_TOLERANCE_RAD, f"MJX vs C: max joint difference {error:.2e} rad"
     assert root_error < JOINT_TOLERANCE_RAD
+
+
+def test_level_ground_model_agrees_with_the_c_engine(tmp_path):
+    # Level batches run without the 24 sphere-box pairs (jexo.sim.batch.for_terrain): the
+    # same physics as the C engine's full model, where the parked boxes never collide.
+    m, lay = load_mj_model(), layout()
+    steps = int(round(SECONDS / m.opt.timestep))
+    qpos0, ctrl = _standing_pose(m, lay), _torques(m, lay, steps)
+    c_qpos, contact_steps = _c_engine(m, qpos0, ctrl)
+    assert contact_steps > steps // 2
+    pruned = _mjx_float64(qpos0, ctrl, tmp_path, model="without_terrain")
+    error = np.abs(pruned - c_qpos).max()
+    print(f"level-ground MJX vs C over {SECONDS} s: {error:.2e}")
+    assert error < JOINT_TOLERANCE_RAD, f"level-ground MJX vs C: {error:.2e}"
+
+
+def test_only_all_level_batches_drop_the_terrain_pairs():
+    from mujoco import mjx
+
+    from jexo.sim.batch import for_terrain
+    from jexo.sim.terrain import all_parked, level, ramp, stairs
+
+    assert all_parked(np.stack([level(), level()]))
+    assert not all_parked(np.stack([level(), ramp(5.0)]))
+    assert not all_parked(stairs(0.17, tread_m=0.28, steps=3, start_x=1.0))
+    full = put_model()
+    assert mjx.make_data(for_terrain(full, level=False)).contact.dist.shape == (28,)
+    assert mjx.make_data(for_terrain(full, level=True)).contact.dist.shape == (4,)
 
 
 def test_terrain_boxes_lie_under_the_footholds():

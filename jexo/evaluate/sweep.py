@@ -45,7 +45,7 @@ from jexo.evaluate.response import (
     profile_lead_pct,
     response,
 )
-from jexo.evaluate.walking import Walking, level_walking
+from jexo.evaluate.walking import Walking, level_walking, only_subjects
 from jexo.names import COMMAND_RANGES, FEATURES, PHASE_ADVANCE_RANGE, SIDES
 from jexo.propagate.command import CommandArrays, neutral_command
 
@@ -83,6 +83,7 @@ SPEED_BANDS_M_S = {"below 0.125": (0.0, 0.125),
                    "0.205-0.3": (0.205, 0.3),
                    "0.3-0.75": (0.3, 0.75)}
 RESPONSE_KEYS = QUANTITIES  # per-value lists in every sweep
+MIN_LOGGED_STRIDES = 4  # whole strides (both legs) a subject must walk to enter a sweep
 
 
 def sweep_values(kind: str) -> list[float]:
@@ -199,6 +200,32 @@ def logged_gait(walking: Walking) -> dict:
     return out
 
 
+def enough_strides(walking: Walking, min_strides: int = MIN_LOGGED_STRIDES
+                   ) -> tuple[Walking, dict[str, str]]:
+    """``walking`` without the subjects who walked fewer than ``min_strides`` complete
+    strides (both legs together, on their own logged gait), and why each was left out.
+
+    A range of motion needs whole strides: a speed band a subject crossed in a few seconds
+    would give NaN rows, or one stride's noise. ``ValueError`` when nobody is left.
+    """
+    logged = response(walking.kinematics[:, :4], walking.kinematics[:, 4:],
+                      walking.true_phase, walking)["strides"]
+    short = np.flatnonzero(logged < min_strides)
+    why = {}
+    for s in short:
+        mine = walking.subject == s
+        seconds = sum(np.ptp(walking.time[mine & (walking.run == r)])
+                      for r in np.unique(walking.run[mine]))
+        why[walking.subjects[s]] = (f"{int(logged[s])} whole strides in {seconds:.1f} s of "
+                                    f"level walking (needs {min_strides})")
+    if len(short) == len(walking.subjects):
+        raise ValueError("too little level walking to measure strides: " + "; ".join(
+            f"{name}: {text}" for name, text in why.items()))
+    if len(short):
+        walking = only_subjects(walking, np.setdiff1d(np.arange(len(walking.subjects)), short))
+    return walking, why
+
+
 def command_response(model, dataset: Dataset, segment_lengths: dict | None = None, *,
                      n_samples: int = 32, seed: int = 0, max_speed_m_s: float = 0.7,
                      max_windows_per_subject: int | None = 1200, sweeps=SWEEPS,
@@ -223,9 +250,12 @@ def command_response(model, dataset: Dataset, segment_lengths: dict | None = Non
     walking = level_walking(dataset, segment_lengths, max_speed_m_s=max_speed_m_s,
                             max_windows_per_subject=max_windows_per_subject,
                             speed_band=speed_band)
+    walking, too_short = enough_strides(walking)
     reference_fn = controller_reference(params, meta, walking, n_samples=n_samples, seed=seed,
                                         source=source)
     result = measure(reference_fn, walking, sweeps, progress=progress)
+    if too_short:
+        result["settings"]["left_out"] = too_short
     result["settings"].update({"n_samples": n_samples, "seed": seed, "source": source,
                                "max_speed_m_s": max_speed_m_s})
     if speed_band is not None:

@@ -100,6 +100,8 @@ def format_command_response_rows(rows: list[tuple[str, dict]]) -> str:
         goals = response.get("goals", {})
         met = f"{sum(g['met'] for g in goals.values())}/{len(goals)}"
         lines.append(line + f"{met:>7}")
+        for name, why in settings.get("left_out", {}).items():
+            lines.append(f"{'':<{width}}  left out {name}: {why}")
     return "\n".join(lines)
 
 

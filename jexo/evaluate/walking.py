@@ -113,3 +113,16 @@ def level_walking(dataset: Dataset, segment_lengths: dict | None = None, *,
                    thigh=thigh, shank=shank,
                    subjects=tuple(str(s) for s in subjects), segment_lengths=source)
 
+
+def only_subjects(walking: Walking, keep: np.ndarray) -> Walking:
+    """``walking`` restricted to the subjects whose indices are in ``keep`` (re-indexed)."""
+    rows = np.flatnonzero(np.isin(walking.subject, keep))
+    subjects, subject = np.unique(walking.subject[rows], return_inverse=True)
+    return Walking(windows=walking.windows[rows], time=walking.time[rows],
+                   run=np.unique(walking.run[rows], return_inverse=True)[1], subject=subject,
+                   true_phase=walking.true_phase[rows], kinematics=walking.kinematics[rows],
+                   labels=walking.labels[rows], trunk=walking.trunk[rows],
+                   thigh=walking.thigh[rows], shank=walking.shank[rows],
+                   subjects=tuple(walking.subjects[i] for i in subjects),
+                   segment_lengths=walking.segment_lengths)
+

@@ -21,7 +21,9 @@ from mujoco import mjx
 
 from jexo.sim.distributed import together
 from jexo.sim.rollout import rollout
+from jexo.sim.terrain import all_parked
 from jexo.sim.types import Condition, Result, RolloutConfig, StepFn
+from jexo.sim.x2_model import without_terrain
 
 
 def device_mesh(devices=None) -> Mesh:
@@ -58,15 +60,23 @@ def _batched(model, params, conds, *, step_fn, config):
                     in_axes=(None, None, 0))(model, params, conds)
 
 
+def for_terrain(model: mjx.Model, level: bool) -> mjx.Model:
+    """The model a batch runs on: without terrain collisions when all of it is level."""
+    return without_terrain(model) if level else model
+
+
 def sharded_rollout(model: mjx.Model, params, local_conds: Condition, *, batch: int,
-                    step_fn: StepFn, config: RolloutConfig, mesh: Mesh) -> Result:
+                    step_fn: StepFn, config: RolloutConfig, mesh: Mesh,
+                    level: bool = False) -> Result:
     """Roll out ``batch`` conditions sharded over ``mesh``, of which this process holds
     ``local_conds`` (the rows :func:`local_rows` names, numpy); returns the whole batch's
     result as numpy on every process.
 
-    Every process must call this with the same ``batch``, ``config`` and mesh (it is one
-    SPMD program); model and params are replicated.
+    Every process must call this with the same ``batch``, ``config``, ``level`` and mesh (it
+    is one SPMD program); model and params are replicated. ``level``: every condition of the
+    whole batch (not only this process's) is on level ground (:func:`for_terrain`).
     """
+    model = for_terrain(model, level)
     spread = NamedSharding(mesh, PartitionSpec("conditions"))
     whole = NamedSharding(mesh, PartitionSpec())
 
@@ -90,15 +100,18 @@ def batch_rollout(model: mjx.Model, params, conds: Condition, *, step_fn: StepFn
     The batch is padded to a multiple of the device count (repeating the last condition) and
     the padding dropped from the result (numpy); model and params are replicated. Every
     process passes the whole batch and gets the whole result. With ``mesh=None`` everything
-    stays on the default device (the unsharded path; jax arrays).
+    stays on the default device (the unsharded path; jax arrays). A batch all on level
+    ground runs without terrain collisions (:func:`for_terrain`).
     """
     config = config or RolloutConfig()
+    level = all_parked(conds.terrain)
     if mesh is None:
-        return _batched(model, params, conds, step_fn=step_fn, config=config)
+        return _batched(for_terrain(model, level), params, conds, step_fn=step_fn,
+                        config=config)
     batch = jax.tree.leaves(conds)[0].shape[0]
     padded = padded_batch(batch, mesh)
     rows = np.minimum(local_rows(mesh, padded), batch - 1)  # padding repeats the last
     local = jax.tree.map(lambda x: np.asarray(x)[rows], conds)
     result = sharded_rollout(model, params, local, batch=padded, step_fn=step_fn,
-                             config=config, mesh=mesh)
+                             config=config, mesh=mesh, level=level)
     return jax.tree.map(lambda x: x[:batch], result)

@@ -278,8 +278,10 @@ def run_rows(model, params, step_fn, rows: list[dict], spec: SweepSpec, *, confi
             result = batching.batch_rollout(model, params, stacked, step_fn=step_fn,
                                             config=config)
         else:
+            level = all(rows[i]["terrain"] == "level" for i in range(start, min(start + chunk, n)))
             result = batching.sharded_rollout(model, params, stacked, batch=chunk,
-                                              step_fn=step_fn, config=config, mesh=mesh)
+                                              step_fn=step_fn, config=config, mesh=mesh,
+                                              level=level)
         results.append(jax.tree.map(np.asarray, result))
         log.chunk_done(start)
     result = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *results)

@@ -29,6 +29,13 @@ def level() -> np.ndarray:
     return np.tile(np.array(PARKED_BOX, np.float32), (TERRAIN_BOXES, 1))
 
 
+def all_parked(terrains) -> bool:
+    """Whether every terrain in ``terrains`` (..., TERRAIN_BOXES, 5) has all boxes parked
+    (level ground: :func:`jexo.sim.x2_model.without_terrain` may run it)."""
+    terrains = np.asarray(terrains, np.float32)
+    return bool(np.all(terrains == np.array(PARKED_BOX, np.float32)))
+
+
 def ramp(incline_deg: float, start_x: float = 0.6, length_m: float = 4.0) -> np.ndarray:
     """A ramp starting at ``start_x`` rising (positive incline) or falling along +x.
 

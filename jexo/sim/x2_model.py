@@ -113,6 +113,19 @@ def put_model(impl: str = "jax") -> mjx.Model:
     return mjx.put_model(load_mj_model(), impl=impl, device=jax.local_devices()[0])
 
 
+def without_terrain(model: mjx.Model) -> mjx.Model:
+    """``model`` with its terrain boxes out of every collision pair (the floor plane stays).
+
+    For batches on level ground, whose boxes are parked out of reach: MJX computes every
+    candidate pair and solves every contact row each step whether in reach or not, so the 24
+    sphere-box pairs cost ~60 % of a level step on XLA:CPU; pruning them changes nothing the
+    feet can touch (the rollout agrees to float32 rounding, tests/test_sim.py).
+    """
+    affinity = np.array(model.geom_conaffinity)
+    affinity[layout().terrain_geoms] = 0
+    return model.replace(geom_conaffinity=affinity)
+
+
 def body_leaves(body: Body) -> dict[str, np.ndarray]:
     """The model leaves (float32 numpy) that make the model the given subject's.
 
