@@ -23,6 +23,9 @@ import time
 import numpy as np
 
 
+DISTINCT = 256  # conditions built per batch, tiled to its size
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", default="256,1024,4096")
@@ -92,9 +95,14 @@ def main(argv=None) -> int:
         config = RolloutConfig(duration_s=args.duration, impl=impl, record=False,
                                ticks_per_update=args.ticks_per_update, window=window_for(meta))
         for batch in (int(b) for b in args.batches.split(",")):
+            # At most DISTINCT conditions built on the host (each takes tens of ms: 4096 of
+            # them outlast a device call), repeated to the batch: speed does not depend on
+            # which conditions run, every row still computes its own loop.
+            distinct = min(batch, DISTINCT)
             spec = parse_spec(f"clearance=0.06:0.16;step_length=0.2:0.34;k_scale=0.5:1.0;"
-                              f"subjects=4;random={batch};duration={args.duration}")
+                              f"subjects=4;random={distinct};duration={args.duration}")
             conds = stack_conditions(conditions(design(spec), spec, config))
+            conds = jax.tree.map(lambda x: np.resize(x, (batch, *x.shape[1:])), conds)
             run = functools.partial(batch_rollout, model, params, conds,
                                     step_fn=controller, config=config, mesh=mesh)
             try:
