@@ -162,18 +162,17 @@ class Therapist:
 
 
 def machine() -> dict:
-    """CPU model, the instruction-set extensions that matter for XLA, cores."""
-    info = {"cpus": os.cpu_count(), "platform": sys.platform}
+    """CPU model with family and model numbers (a VM may say only "AMD EPYC"), its SIMD/AMX
+    flags, cores, and the kernels' code path."""
+    from jexo.bench.report import cpu_model_and_flags
+    from jexo.models import cpu_kernels
+
+    model, flags = cpu_model_and_flags()
+    info = {"cpus": os.cpu_count(), "platform": sys.platform, "cpu_model": model, "isa": flags}
     try:
-        text = Path("/proc/cpuinfo").read_text()
-        model = next((line.split(":", 1)[1].strip() for line in text.splitlines()
-                      if line.startswith("model name")), None)
-        flags = next((line.split(":", 1)[1].split() for line in text.splitlines()
-                      if line.startswith("flags")), [])
-        info |= {"cpu_model": model,
-                 "isa": [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if f in flags]}
-    except OSError:
-        pass
+        info["kernel_path"] = cpu_kernels.kernel_info()["path"]
+    except Exception as err:  # noqa: BLE001 - the soak runs without the kernels too
+        info["kernel_path"] = f"unavailable ({err})"
     return info
 
 
@@ -185,11 +184,18 @@ def loadavg() -> float:
 
 
 def stream(address, log: Path, seconds: float, rate_hz: float, warmup_s: float,
-           deadline_s: float, key: bytes | None = None) -> dict:
-    """Send the log's samples at ``rate_hz`` for ``warmup_s + seconds``; per-sample records."""
+           deadline_s: float, key: bytes | None = None,
+           realtime_priority: int | None = None) -> dict:
+    """Send the log's samples at ``rate_hz`` for ``warmup_s + seconds``; per-sample records.
+
+    ``realtime_priority``: this thread (the exoskeleton's loop) at SCHED_FIFO, as a robot's
+    real-time loop runs; otherwise the step's kernels pre-empt the measuring client itself."""
     from _serve import log_samples
 
     from jexo.serve.client import Client
+
+    if realtime_priority is not None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
 
     period = 1.0 / rate_hz
     n_total = int(round((seconds + warmup_s) * rate_hz))
@@ -338,6 +344,9 @@ def main() -> int:
                         "(default: a temporary one, JSON printed)")
     parser.add_argument("--realtime-priority", type=int, default=None, metavar="1-99",
                         help="passed to jexo serve: SCHED_FIFO for its UDP loop (Linux, root)")
+    parser.add_argument("--client-realtime-priority", type=int, default=None, metavar="1-99",
+                        help="SCHED_FIFO for the streaming client, the exoskeleton's loop "
+                        "(Linux, root)")
     parser.add_argument("--no-record", action="store_true",
                         help="run the server without its session recording")
     parser.add_argument("--no-page", action="store_true",
@@ -424,7 +433,7 @@ def main() -> int:
               flush=True)
         started_unix_s = time.time() + args.warmup  # the measured part starts after warm-up
         client = stream(("127.0.0.1", port), log, args.seconds, args.rate, args.warmup,
-                        deadline_s, key)
+                        deadline_s, key, args.client_realtime_priority)
         server = wait_for_health(health_url, process)
         collect_stalls(server["watch"]["stalls"])
     finally:
@@ -452,6 +461,8 @@ def main() -> int:
         "recording": not args.no_record, "page_on": not args.no_page, "note": args.note,
         "command": " ".join(["python", "scripts/soak.py", *sys.argv[1:]]),
         "realtime_priority": args.realtime_priority,
+        "client_realtime_priority": args.client_realtime_priority,
+        "kernel_threads": os.environ.get("JEXO_KERNEL_THREADS"),
         "deadline_ms": deadline_s * 1e3,
         "samples_sent": client["samples"], "lost_replies": client["lost_replies"],
         "measured_samples": measured,

@@ -79,7 +79,7 @@ def load_average() -> float | None:
         return None
 
 
-def _cpu_model_and_flags() -> tuple[str, list[str]]:
+def cpu_model_and_flags() -> tuple[str, list[str]]:
     """The CPU's name (with its family and model numbers: a VM may name only the vendor's
     line, "AMD EPYC") and the SIMD flags of CPU_FLAGS it has."""
     model, flags, ids = platform.processor() or platform.machine(), [], {}
@@ -104,7 +104,7 @@ def machine_info() -> dict:
     """CPU model, usable cores, SIMD/AMX flags, accelerator, platform."""
     import jax
 
-    model, flags = _cpu_model_and_flags()
+    model, flags = cpu_model_and_flags()
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:
