@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 
-
 DISTINCT = 256  # conditions built per batch, tiled to its size
 
 
@@ -38,6 +37,9 @@ def main(argv=None) -> int:
     parser.add_argument("--model", default=None, help="artefact run dir (default: random)")
     parser.add_argument("--arch", default="paper", choices=("paper", "default"),
                         help="architecture of the random controller (jexo.bench.inputs)")
+    parser.add_argument("--terrain-contacts", choices=("auto", "all"), default="auto",
+                        help="auto: level batches run without the terrain's contact pairs "
+                        "(what sweeps do); all: keep them (the A/B)")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--json", required=True, help="output JSON path")
     args = parser.parse_args(argv)
@@ -79,6 +81,7 @@ def main(argv=None) -> int:
                "n_samples": args.samples, "controller_impl": args.controller_impl,
                "arch": "artefact" if args.model else args.arch,
                "members": meta.members, "fem_hidden": meta.fem.hidden,
+               "terrain_contacts": args.terrain_contacts,
                "records": records}
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
@@ -102,9 +105,10 @@ def main(argv=None) -> int:
             spec = parse_spec(f"clearance=0.06:0.16;step_length=0.2:0.34;k_scale=0.5:1.0;"
                               f"subjects=4;random={distinct};duration={args.duration}")
             conds = stack_conditions(conditions(design(spec), spec, config))
-            conds = jax.tree.map(lambda x: np.resize(x, (batch, *x.shape[1:])), conds)
+            conds = jax.tree.map(lambda x, b=batch: np.resize(x, (b, *x.shape[1:])), conds)
             run = functools.partial(batch_rollout, model, params, conds,
-                                    step_fn=controller, config=config, mesh=mesh)
+                                    step_fn=controller, config=config, mesh=mesh,
+                                    prune_level=args.terrain_contacts == "auto")
             try:
                 start = time.perf_counter()
                 jax.block_until_ready(run())

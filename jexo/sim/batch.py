@@ -94,17 +94,19 @@ def sharded_rollout(model: mjx.Model, params, local_conds: Condition, *, batch: 
 
 
 def batch_rollout(model: mjx.Model, params, conds: Condition, *, step_fn: StepFn,
-                  config: RolloutConfig | None = None, mesh: Mesh | None = None) -> Result:
+                  config: RolloutConfig | None = None, mesh: Mesh | None = None,
+                  prune_level: bool = True) -> Result:
     """Roll out a batch of conditions (leading axis B), sharded over ``mesh``'s devices.
 
     The batch is padded to a multiple of the device count (repeating the last condition) and
     the padding dropped from the result (numpy); model and params are replicated. Every
     process passes the whole batch and gets the whole result. With ``mesh=None`` everything
     stays on the default device (the unsharded path; jax arrays). A batch all on level
-    ground runs without terrain collisions (:func:`for_terrain`).
+    ground runs without terrain collisions (:func:`for_terrain`) unless ``prune_level`` is
+    False (the benchmark's A/B).
     """
     config = config or RolloutConfig()
-    level = all_parked(conds.terrain)
+    level = prune_level and all_parked(conds.terrain)
     if mesh is None:
         return _batched(for_terrain(model, level), params, conds, step_fn=step_fn,
                         config=config)
