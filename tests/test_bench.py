@@ -136,3 +136,23 @@ def test_accuracy_mc_composition_is_the_step_itself():
     want = step(params, window, neutral_command(), key, config=cfg)._asdict()
     for q in QUANTITIES:
         np.testing.assert_allclose(got[q], want[q], rtol=1e-6, atol=1e-7)
+
+
+def test_source_commit_of_an_installed_copy_is_unknown_not_an_enclosing_repos(tmp_path):
+    """A copy of jexo inside some other git repository (site-packages under a pyenv clone)
+    must not report that repository's commit as jexo's."""
+    import importlib.util
+    import shutil
+    import subprocess
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    copy = tmp_path / "site-packages" / "jexo" / "bench" / "report.py"
+    copy.parent.mkdir(parents=True)
+    shutil.copy(report.__file__, copy)
+    spec = importlib.util.spec_from_file_location("report_copy", copy)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.source_commit() == {"commit": None, "dirty": None}
+    here = report.source_commit()  # the checkout the tests run from
+    if here["commit"] is not None:
+        assert len(here["commit"]) == 40

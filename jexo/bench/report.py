@@ -147,6 +147,8 @@ def kernel_info() -> dict | None:
 def source_commit() -> dict:
     """The git commit of the jexo source that runs, and whether it has local changes."""
     root = pathlib.Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():  # an installed copy: git would find an enclosing repo
+        return {"commit": None, "dirty": None}
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
                                 capture_output=True, text=True).stdout.strip()
