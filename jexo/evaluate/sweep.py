@@ -230,6 +230,7 @@ def command_response(model, dataset: Dataset, segment_lengths: dict | None = Non
                      n_samples: int = 32, seed: int = 0, max_speed_m_s: float = 0.7,
                      max_windows_per_subject: int | None = 1200, sweeps=SWEEPS,
                      source: str = "controller", speed_band: tuple[float, float] | None = None,
+                     min_strides: int = MIN_LOGGED_STRIDES,
                      progress: Callable[[str], None] | None = None) -> dict:
     """Sweep every override of a trained controller on ``dataset``'s level walking.
 
@@ -245,12 +246,14 @@ def command_response(model, dataset: Dataset, segment_lengths: dict | None = Non
             (the CPMs alone on the subject's own features: the CPM's share of the response).
         speed_band: only the windows walked at a speed in [low, high) m/s
             (:func:`jexo.evaluate.walking.walking_speed_m_s`).
+        min_strides: whole logged strides (both legs) a subject needs to enter the sweep
+            (:func:`enough_strides`); 1 accepts one stride's noise (a tutorial-sized cohort).
     """
     params, meta = params_and_meta(model)
     walking = level_walking(dataset, segment_lengths, max_speed_m_s=max_speed_m_s,
                             max_windows_per_subject=max_windows_per_subject,
                             speed_band=speed_band)
-    walking, too_short = enough_strides(walking)
+    walking, too_short = enough_strides(walking, min_strides)
     reference_fn = controller_reference(params, meta, walking, n_samples=n_samples, seed=seed,
                                         source=source)
     result = measure(reference_fn, walking, sweeps, progress=progress)
