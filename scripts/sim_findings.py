@@ -34,6 +34,8 @@ def main(argv=None) -> int:
     parser.add_argument("--guidance", type=float, default=1.0)
     parser.add_argument("--samples", type=int, default=32,
                         help="Monte-Carlo samples per controller step (0: the artefact's)")
+    parser.add_argument("--lookahead-ms", type=float, default=None,
+                        help="StepConfig.lookahead_s in ms (default: the step's own, 17.5)")
     parser.add_argument("--chunk", type=int, default=80, help="conditions per compiled batch")
     parser.add_argument("--impl", default="jax", choices=("jax", "warp"))
     parser.add_argument("--seed", type=int, default=0)
@@ -54,6 +56,8 @@ def main(argv=None) -> int:
 
     params, meta = load_artefact(args.model)
     overrides = {"n_samples": args.samples} if args.samples else {}
+    if args.lookahead_ms is not None:
+        overrides["lookahead_s"] = args.lookahead_ms / 1e3
     controller = functools.partial(step, config=step_config(meta, **overrides))
     protocol = Protocol(subjects=args.subjects, duration_s=args.duration,
                         speeds=tuple(float(s) for s in args.speeds.split(",")),
@@ -71,6 +75,7 @@ def main(argv=None) -> int:
                                  config=config, chunk=args.chunk, mesh=mesh)
     summary["wall_s"] = round(time.perf_counter() - start, 1)
     summary["model"] = str(args.model)
+    summary["lookahead_ms"] = args.lookahead_ms
     summary["device"] = f"{len(devices)} x {devices[0].device_kind}"
     write_table(rows, out)
     (out / "findings.json").write_text(json.dumps(summary, indent=1) + "\n")
