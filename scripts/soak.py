@@ -164,16 +164,11 @@ class Therapist:
 def machine() -> dict:
     """CPU model with family and model numbers (a VM may say only "AMD EPYC"), its SIMD/AMX
     flags, cores, and the kernels' code path."""
-    from jexo.bench.report import cpu_model_and_flags
-    from jexo.models import cpu_kernels
+    from jexo.bench.report import cpu_model_and_flags, kernel_info
 
     model, flags = cpu_model_and_flags()
-    info = {"cpus": os.cpu_count(), "platform": sys.platform, "cpu_model": model, "isa": flags}
-    try:
-        info["kernel_path"] = cpu_kernels.kernel_info()["path"]
-    except Exception as err:  # noqa: BLE001 - the soak runs without the kernels too
-        info["kernel_path"] = f"unavailable ({err})"
-    return info
+    return {"cpus": os.cpu_count(), "platform": sys.platform, "cpu_model": model, "isa": flags,
+            "kernel_path": (kernel_info() or {}).get("path")}
 
 
 def loadavg() -> float:

@@ -144,6 +144,7 @@ def test_source_commit_of_an_installed_copy_is_unknown_not_an_enclosing_repos(tm
     import importlib.util
     import shutil
     import subprocess
+    from pathlib import Path
 
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     copy = tmp_path / "site-packages" / "jexo" / "bench" / "report.py"
@@ -153,6 +154,8 @@ def test_source_commit_of_an_installed_copy_is_unknown_not_an_enclosing_repos(tm
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert module.source_commit() == {"commit": None, "dirty": None}
-    here = report.source_commit()  # the checkout the tests run from
-    if here["commit"] is not None:
-        assert len(here["commit"]) == 40
+    checkout = Path(report.__file__).resolve().parents[2]
+    if (checkout / ".git").exists():  # the tests run from a clone (CI does): its HEAD
+        head = subprocess.run(["git", "-C", str(checkout), "rev-parse", "HEAD"], check=True,
+                              capture_output=True, text=True).stdout.strip()
+        assert report.source_commit()["commit"] == head
